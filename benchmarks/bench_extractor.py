@@ -1,0 +1,161 @@
+"""Speed of OMGExtractor on CPU: forward+backward per batch, and A2C env steps per second.
+
+    python benchmarks/bench_extractor.py [--threads 2] [--steps 6000] [--widths 64,128,256]
+
+It prints
+
+1. the forward+backward time of a batch of 60 observations (A2C's 12 envs x n_steps 5) for
+   the ``cpu`` and ``paper`` GCN presets (plus any ``--widths`` tried as 3-layer GCNs);
+2. A2C training throughput (env steps/s, whole ``learn`` loop) with 12 ``DummyVecEnv`` copies of
+   a cheap fake env that emits the AffNav observation contract, for OMGExtractor(cpu) and for
+   SB3's default ``CombinedExtractor`` in the same run, and their ratio.
+
+The graph has the size expected of the AffNav dataset (5 manipulations, 32 tool types, 60
+target types, 384-d word vectors) so the numbers transfer. The target that the ``cpu`` preset
+was chosen for: >= 1,000 env steps/s with 2 torch threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import A2C
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from affnav_sb3.extractors.omg import OMGExtractor, omg_policy_kwargs
+from affnav_sb3.graph.gcn import GCN_PRESETS
+from affnav_sb3.graph.omg import MANIPULATIONS, OMGraph, hashed_word_vectors
+
+N_TOOLS, N_TARGETS, IMAGE = 32, 60, 64
+
+
+def make_graph(n_tools: int = N_TOOLS, n_targets: int = N_TARGETS, seed: int = 0) -> OMGraph:
+    rng = np.random.default_rng(seed)
+    manip = list(MANIPULATIONS)
+    tools = [f"Tool{i}" for i in range(n_tools)]
+    targets = [f"Target{i}" for i in range(n_targets)]
+    counts = rng.integers(1, 20, (len(manip), n_tools)) * (rng.random((len(manip), n_tools)) < 0.3)
+    return OMGraph.from_counts(
+        manip,
+        tools,
+        targets,
+        cooccurrence_counts=counts,
+        manipulation_totals=[20] * len(manip),
+        interaction=rng.random((n_targets, n_tools)) < 0.15,
+        node_vectors=hashed_word_vectors(manip + tools + targets),
+    )
+
+
+def contract_space(n_tools: int = N_TOOLS, n_targets: int = N_TARGETS) -> spaces.Dict:
+    return spaces.Dict(
+        rgb=spaces.Box(0, 255, (3, IMAGE, IMAGE), np.uint8),
+        affordance=spaces.MultiDiscrete([len(MANIPULATIONS), n_targets]),
+        detections=spaces.Box(0.0, 1.0, (n_tools, 5), np.float32),
+    )
+
+
+class FakeContractEnv(gym.Env):
+    """Emits contract observations from a pre-made pool, so the env costs ~nothing."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, seed: int = 0, pool: int = 64, horizon: int = 50) -> None:
+        self.observation_space = contract_space()
+        self.action_space = spaces.Discrete(6)
+        rng = np.random.default_rng(seed)
+        self._rgb = rng.integers(0, 256, (pool, 3, IMAGE, IMAGE), dtype=np.uint8)
+        det = np.zeros((pool, N_TOOLS, 5), np.float32)
+        seen = rng.random((pool, N_TOOLS)) < 0.15
+        xy = np.sort(rng.random((pool, N_TOOLS, 2, 2)), axis=2)  # x1<x2, y1<y2
+        det[..., 0] = rng.random((pool, N_TOOLS))
+        det[..., 1], det[..., 3] = xy[..., 0, 0], xy[..., 1, 0]
+        det[..., 2], det[..., 4] = xy[..., 0, 1], xy[..., 1, 1]
+        self._det = det * seen[..., None]
+        self._rng, self._horizon, self._t = rng, horizon, 0
+        self._aff = np.zeros(2, np.int64)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        i = int(self._rng.integers(len(self._rgb)))
+        return {"rgb": self._rgb[i], "affordance": self._aff.copy(), "detections": self._det[i]}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        self._t = 0
+        self._aff = np.array(
+            [self._rng.integers(len(MANIPULATIONS)), self._rng.integers(N_TARGETS)], np.int64
+        )
+        return self._obs(), {}
+
+    def step(self, action: int) -> tuple[Any, float, bool, bool, dict]:
+        self._t += 1
+        done = int(action) == 5
+        return self._obs(), (1.0 if done else -0.01), done, self._t >= self._horizon, {}
+
+
+def time_forward_backward(
+    space: spaces.Dict, graph: OMGraph, widths: tuple[int, ...], batch: int = 60, reps: int = 10
+) -> float:
+    """Median seconds of one forward+backward pass over a batch."""
+    ext = OMGExtractor(space, graph, gcn_widths=widths)
+    raw = [space.sample() for _ in range(batch)]
+    obs = {k: th.as_tensor(np.stack([o[k] for o in raw])) for k in space.spaces}
+    pre = preprocess_obs(obs, space)
+    times = []
+    for _ in range(reps + 2):
+        t0 = time.perf_counter()
+        ext(pre).square().mean().backward()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[2:]))
+
+
+def a2c_steps_per_second(policy_kwargs: dict[str, Any] | None, steps: int, seed: int = 0) -> float:
+    env = DummyVecEnv([lambda i=i: FakeContractEnv(seed=i) for i in range(12)])
+    model = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu")
+    model.learn(600)  # warm-up: allocator, first-call overheads
+    t0 = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    rate = steps / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=6000, help="timed A2C env steps per model")
+    parser.add_argument("--widths", default="", help="extra GCN widths to time, e.g. 64,256")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    th.manual_seed(0)
+
+    graph, space = make_graph(), contract_space()
+    print(
+        f"graph: {graph.n_manipulations} manipulations, {graph.n_tools} tools, "
+        f"{graph.n_targets} targets, |V|={graph.n_nodes}; rgb {IMAGE}x{IMAGE}; "
+        f"torch threads={th.get_num_threads()}"
+    )
+    print("\nforward+backward, batch of 60 observations (median of 10)")
+    configs = {f"preset {k}": v for k, v in GCN_PRESETS.items()}
+    for w in filter(None, args.widths.split(",")):
+        configs[f"width {w}"] = (int(w), int(w), int(w) // 2)
+    for name, widths in configs.items():
+        ms = 1000 * time_forward_backward(space, graph, widths)
+        print(f"  {name:14s} GCN {widths}: {ms:7.1f} ms")
+
+    print(f"\nA2C, 12 DummyVecEnv fake envs, {args.steps} timed env steps")
+    omg = a2c_steps_per_second(omg_policy_kwargs(graph, gcn_preset="cpu"), args.steps)
+    print(f"  OMGExtractor(cpu)       : {omg:7.0f} env steps/s")
+    base = a2c_steps_per_second(None, args.steps)
+    print(f"  CombinedExtractor (SB3) : {base:7.0f} env steps/s")
+    print(f"  ratio OMG / Combined    : {omg / base:7.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+from __future__ import annotations
+
+import gzip
+import warnings
+
+import numpy as np
+import pytest
+
+from affnav_sb3.perception.embeddings import (
+    MANIPULATION_VERBS,
+    WordVectors,
+    load_word_vectors,
+    required_vocabulary,
+    split_words,
+)
+
+
+@pytest.fixture(scope="module")
+def shipped() -> WordVectors:
+    return load_word_vectors()
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+
+
+@pytest.mark.parametrize(
+    ("name", "words"),
+    [
+        ("StoveBurner", ["stove", "burner"]),
+        ("CD", ["cd"]),
+        ("BasketBall", ["basket", "ball"]),
+        ("TVStand", ["tv", "stand"]),
+        ("ToiletPaperHanger", ["toilet", "paper", "hanger"]),
+        ("AppleSliced", ["apple", "sliced"]),
+        ("Apple", ["apple"]),
+        ("heat bread", ["heat", "bread"]),
+        ("put_Apple", ["put", "apple"]),
+        ("FloorPlan201", ["floor", "plan", "201"]),
+    ],
+)
+def test_split_words(name: str, words: list[str]) -> None:
+    assert split_words(name) == words
+
+
+def test_shipped_table_has_every_required_word(shipped: WordVectors) -> None:
+    # required_vocabulary() reads the world catalogue when it exists, so this fails (and asks for
+    # scripts/make_word_vectors.py to be rerun) when a new object type brings a new word.
+    missing = [w for w in required_vocabulary() if w not in shipped]
+    assert not missing, f"rerun scripts/make_word_vectors.py; missing {missing}"
+    for verb in MANIPULATION_VERBS:
+        assert verb in shipped
+
+
+def test_shipped_table_shape_and_metadata(shipped: WordVectors) -> None:
+    assert shipped.dim == 384
+    assert shipped.meta["model"] == "sentence-transformers/all-MiniLM-L6-v2"
+    assert shipped.meta["dim"] == "384"
+    assert shipped.word("bread").dtype == np.float32
+
+
+def test_vectors_are_unit_norm(shipped: WordVectors) -> None:
+    norms = np.array([np.linalg.norm(shipped.word(w)) for w in shipped.words])
+    np.testing.assert_allclose(norms, 1.0, atol=1e-5)
+
+
+def test_phrase_is_mean_of_words(shipped: WordVectors) -> None:
+    expected = (shipped.word("heat") + shipped.word("bread")) / 2
+    np.testing.assert_allclose(shipped.phrase("heat bread"), expected, rtol=1e-6, atol=1e-7)
+    stove = (shipped.word("stove") + shipped.word("burner")) / 2
+    np.testing.assert_allclose(shipped.type_vector("StoveBurner"), stove, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(shipped.phrase("Bread"), shipped.word("bread"))
+
+
+def test_lookup_is_case_insensitive_and_returns_copies(shipped: WordVectors) -> None:
+    assert "Bread" in shipped and "bread" in shipped and 3 not in shipped
+    v = shipped.word("Bread")
+    v[:] = 0
+    assert np.linalg.norm(shipped.word("bread")) > 0.99
+
+
+def test_unknown_word_in_shipped_table_raises_with_suggestions(shipped: WordVectors) -> None:
+    with pytest.raises(KeyError, match="toastr.*toaster"):
+        shipped.word("toastr")
+    with pytest.raises(KeyError, match="zzyzx"):
+        shipped.type_vector("ZzyzxLamp")
+
+
+def test_semantic_sanity(shipped: WordVectors) -> None:
+    # Pairs checked by hand with a wide margin (about 0.57 vs 0.25, 0.65 vs 0.25). Note that
+    # (apple, tomato) is NOT a safe pair for MiniLM: "apple" sits near "laptop" (the company).
+    def cos(a: str, b: str) -> float:
+        return cosine(shipped.word(a), shipped.word(b))
+
+    assert cos("bread", "toaster") > cos("bread", "laptop") + 0.2
+    assert cos("sink", "faucet") > cos("sink", "pillow") + 0.2
+
+
+def test_glove_text_file(tmp_path) -> None:
+    path = tmp_path / "tiny.6d.txt"
+    path.write_text(
+        "bread 1 0 0 0 0 0\ntoaster 0 2 0 0 0 0\nheat 0 0 0 3 4 0\n\n",
+        encoding="utf-8",
+    )
+    wv = load_word_vectors(path)
+    assert wv.dim == 6 and len(wv) == 3
+    np.testing.assert_allclose(wv.word("toaster"), [0, 1, 0, 0, 0, 0])  # normalised by default
+    np.testing.assert_allclose(wv.phrase("heat bread"), [0.5, 0, 0, 0.3, 0.4, 0])
+    raw = load_word_vectors(path, normalize=False)
+    np.testing.assert_allclose(raw.word("heat"), [0, 0, 0, 3, 4, 0])
+
+
+def test_glove_unknown_words_are_zero_with_one_warning(tmp_path) -> None:
+    path = tmp_path / "tiny.txt"
+    path.write_text("bread 1 0 0\n", encoding="utf-8")
+    wv = load_word_vectors(path)
+    with pytest.warns(UserWarning, match="toaster"):
+        vec = wv.type_vector("Toaster")
+    np.testing.assert_array_equal(vec, np.zeros(3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the one warning covers every later unknown word
+        wv.word("microwave")
+        wv.word("toaster")
+    assert wv.missing == {"toaster", "microwave"}
+    np.testing.assert_allclose(wv.phrase("bread toaster"), [0.5, 0, 0])
+
+
+def test_word2vec_header_and_gzip(tmp_path) -> None:
+    path = tmp_path / "vec.txt.gz"
+    with gzip.open(path, "wt", encoding="utf-8") as f:
+        f.write("2 4\nbread 1 0 0 0\nnew york 0 1 0 0\n")
+    wv = load_word_vectors(path)
+    assert wv.dim == 4 and wv.words == ["bread", "new york"]
+
+
+def test_malformed_glove_file_names_the_line(tmp_path) -> None:
+    path = tmp_path / "bad.txt"
+    path.write_text("bread 1 0 0\ntoaster 1 x 0\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="bad.txt:2"):
+        load_word_vectors(path)
