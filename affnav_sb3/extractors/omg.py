@@ -2,41 +2,43 @@
 
 Per observation:
 
-1. A *frozen* manipulation classifier (ResNet-18) gives the penultimate features ``A_hat``, the
-   probabilities ``P = sigmoid(logits)`` and a stride-8 feature map.
+1. A *frozen* manipulation classifier (ResNet-18) gives its penultimate features ``A_hat``, the
+   probabilities ``P = sigmoid(logits)`` and its stage feature maps, in one pass.
 2. Node features (§3.1 (2)), zero-padded to one width so that all nodes share ``W^0``:
 
    - manipulation node ``i``: ``A_hat * P_i``  || word vector;
-   - tool node ``t``:  detection row (conf, x1, y1, x2, y2) || appearance || word vector, where
-     the appearance is the feature map average-pooled over the detected box (RoI pooling), put
-     through a learned linear map; all zeros when the tool is not detected;
-   - target node: zeros || word vector (targets are never detected, to avoid the bias the paper
-     describes).
+   - tool node ``t``: detection row (conf, x1, y1, x2, y2) || appearance || word vector, where
+     the appearance is a stage-2 feature map average-pooled over the detected box (RoI
+     pooling), put through a learned linear map; all zeros when the tool is not detected;
+   - target node: zeros || word vector (targets are never detected, to avoid the bias the
+     paper describes).
 
 3. Three GCN layers ``H^{l+1} = ReLU(B_hat H^l W^l)`` on the constant graph (§3.1 (3)).
 4. Outputs, concatenated:
 
-   - RGB branch: a small trainable CNN of the frame (always);
-   - semantic branch: the affordance phrase's word vectors -> FC -> 512 (always);
-   - graph embedding: every node's final vector reduced to one number -> ``|V|`` values
-     (``use_graph``);
-   - affordance embedding: the final vectors of the affordance's manipulation node and target
-     node (``use_affordance``).
+   - RGB branch (always): by default the paper's BASELINE encoder, i.e. the frozen ResNet's last
+     conv map -> two 1x1 convs -> FC (§4.2; "Ours (RGB) ... is the same as BASELINE");
+     ``rgb_branch="cnn"`` swaps in a small trainable CNN instead;
+   - semantic branch (always): the affordance phrase's word vectors -> FC -> 512;
+   - graph embedding (``use_graph``): every node's final vector reduced to one number by a
+     learned linear map -> ``|V|`` values;
+   - affordance embedding (``use_affordance``): the final vectors of the affordance's
+     manipulation node and target node.
 
-5. One shared FC 512 + ReLU, the hidden layer of the paper's A3C (§4.1). It lives here, at the
+5. One shared FC 512 + ReLU: the hidden layer of the paper's A3C (§4.1). It lives here, at the
    end of the extractor, because SB3's ``ActorCriticPolicy`` shares only the extractor between
    actor and critic: ``net_arch=[512]`` would give the policy and the value *separate* 512-unit
-   layers, unlike the paper. So train with ``net_arch=[]`` (see :func:`omg_policy_kwargs`), which
+   layers, unlike the paper. Train with ``net_arch=[]`` (see :func:`omg_policy_kwargs`), which
    puts the action and value heads straight on this shared layer.
 
-The graph is constant: only node features change per observation. Everything is batched, with
-no Python loop over the batch or the nodes.
+The graph is constant: only node features change per observation. Everything is batched; there
+is no Python loop over the batch or the nodes.
 
-Robust to ``ortho_init=True``: SB3 re-initialises every ``nn.Linear``/``nn.Conv2d`` in the
-extractor. The GCN holds bare parameters (untouched), and the frozen classifier sits inside
-:class:`FrozenModule`, which ``apply`` does not enter and which stays in eval mode, so its weights
-and BatchNorm statistics never change. :func:`omg_policy_kwargs` still defaults to
-``ortho_init=False`` so the trainable layers keep this module's own initialisation.
+Robust to ``ortho_init=True``: SB3 then re-initialises every ``nn.Linear``/``nn.Conv2d`` in the
+extractor. The GCN holds bare parameters (untouched), and the frozen classifier sits in a
+:class:`FrozenModule`, which ``apply`` does not enter and which stays in eval mode, so its
+weights and BatchNorm statistics never change. :func:`omg_policy_kwargs` still defaults to
+``ortho_init=False`` so that the trainable layers keep this module's own initialisation.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
+from torch.nn import functional as F
 
 from affnav_sb3.graph.gcn import GCN, GCN_PRESETS
 from affnav_sb3.graph.omg import OMGraph
@@ -58,10 +61,11 @@ from affnav_sb3.perception.manipulation import (
     CPU_WIDTH,
     ManipulationClassifier,
     load_classifier,
+    random_classifier,
 )
 
-#: The paper's ablations (§4.3, Table 3) as extractor kwargs. RGB and the semantic branch are
-#: always on; ``rgb`` is the BASELINE architecture.
+#: The paper's ablations (§4.3, Table 3) as extractor kwargs. The RGB and semantic branches are
+#: always on, so ``rgb`` is the BASELINE architecture.
 ABLATIONS: dict[str, dict[str, bool]] = {
     "rgb": dict(use_graph=False, use_affordance=False),
     "graph": dict(use_graph=True, use_affordance=False),
@@ -70,17 +74,18 @@ ABLATIONS: dict[str, dict[str, bool]] = {
 }
 
 DETECTION_WIDTH = 5  # confidence, x1, y1, x2, y2
+RGB_BRANCHES = ("frozen", "cnn")
 
 
 class FrozenModule(nn.Module):
-    """Wraps a module whose weights must never change inside a trainable model.
+    """Holds a module whose weights must never change inside a trainable model.
 
-    - parameters get ``requires_grad=False``;
-    - :meth:`train` always sets eval mode, so BatchNorm running statistics stay as loaded even
-      when SB3 calls ``policy.set_training_mode(True)``;
+    - its parameters get ``requires_grad=False`` and it runs under ``no_grad``;
+    - :meth:`train` always sets eval mode, so BatchNorm statistics stay as loaded even when SB3
+      calls ``policy.set_training_mode(True)``;
     - :meth:`apply` does not descend into it, so SB3's ``ortho_init`` (which re-initialises
-      through ``module.apply``) leaves the loaded weights alone. ``.to()``/``state_dict`` work
-      as usual, so the weights still travel in ``model.zip``.
+      through ``module.apply``) leaves the loaded weights alone. ``.to()`` and ``state_dict``
+      work as usual, so the weights still travel in ``model.zip``.
     """
 
     def __init__(self, module: nn.Module) -> None:
@@ -103,15 +108,15 @@ class FrozenModule(nn.Module):
 def roi_average_pool(feature_map: th.Tensor, boxes: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """Average a feature map over boxes, exactly, for a batch of images and boxes.
 
-    Each cell's weight is the fraction of its area the box covers, so a box smaller than one
-    cell still gets that cell's features (a centre-in-box mask would give nothing) and the result
-    is the true mean of the piecewise-constant map over the box.
+    Each cell is weighted by the fraction of its area inside the box, so a box smaller than a
+    cell still gets that cell's features (a centre-in-box mask would give nothing) and the
+    result is the true mean of the piecewise-constant map over the box.
 
     :param feature_map: ``(B, C, h, w)``.
     :param boxes: ``(B, T, 4)`` as ``x1, y1, x2, y2`` normalised to [0, 1].
     :return: ``(pooled (B, T, C), valid (B, T) bool)``; pooled is 0 where the box is empty.
     """
-    b, c, h, w = feature_map.shape
+    _, _, h, w = feature_map.shape
     x1, y1, x2, y2 = boxes.clamp(0.0, 1.0).unbind(-1)
     gx = th.arange(w + 1, device=boxes.device, dtype=boxes.dtype) / w
     gy = th.arange(h + 1, device=boxes.device, dtype=boxes.dtype) / h
@@ -119,20 +124,18 @@ def roi_average_pool(feature_map: th.Tensor, boxes: th.Tensor) -> tuple[th.Tenso
     oy = (th.minimum(y2[..., None], gy[1:]) - th.maximum(y1[..., None], gy[:-1])).clamp(min=0)
     weight = (oy[..., :, None] * ox[..., None, :]).flatten(2)  # (B, T, h*w)
     area = weight.sum(-1)  # (B, T)
-    valid = area > 0
     weight = weight / area.clamp(min=1e-12)[..., None]
-    pooled = weight @ feature_map.flatten(2).transpose(1, 2)  # (B, T, h*w) @ (B, h*w, C)
-    return pooled, valid
+    pooled = weight @ feature_map.flatten(2).transpose(1, 2)  # (B, T, hw) @ (B, hw, C)
+    return pooled, area > 0
 
 
-class RGBEncoder(nn.Module):
-    """A small trainable CNN (Nature-DQN layout) for the egocentric frame -> ``out_dim``."""
+class NatureCNN(nn.Module):
+    """A small trainable CNN (Nature-DQN layout) for the frame -> ``out_dim``."""
 
     def __init__(self, image_shape: Sequence[int], out_dim: int) -> None:
         super().__init__()
-        c = int(image_shape[0])
         self.cnn = nn.Sequential(
-            nn.Conv2d(c, 32, 8, 4),
+            nn.Conv2d(int(image_shape[0]), 32, 8, 4),
             nn.ReLU(),
             nn.Conv2d(32, 64, 4, 2),
             nn.ReLU(),
@@ -146,6 +149,25 @@ class RGBEncoder(nn.Module):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return self.fc(self.cnn(x))
+
+
+class ConvMapHead(nn.Module):
+    """The BASELINE embedding of a frozen conv map: two 1x1 convs and an FC (paper §4.2)."""
+
+    def __init__(self, map_shape: Sequence[int], out_dim: int, channels: Sequence[int] = (64, 32)):
+        super().__init__()
+        c, h, w = (int(s) for s in map_shape)
+        self.convs = nn.Sequential(
+            nn.Conv2d(c, channels[0], 1),
+            nn.ReLU(),
+            nn.Conv2d(channels[0], channels[1], 1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        self.fc = nn.Sequential(nn.Linear(channels[1] * h * w, out_dim), nn.ReLU())
+
+    def forward(self, feature_map: th.Tensor) -> th.Tensor:
+        return self.fc(self.convs(feature_map))
 
 
 def _check_space(
@@ -167,6 +189,31 @@ def _check_space(
         raise ValueError(f"{affordance_key!r} must be MultiDiscrete([n_manipulations, n_targets])")
 
 
+def _check_graph_matches(
+    g: OMGraph, observation_space: spaces.Dict, affordance_key: str, detections_key: str
+) -> None:
+    nvec = np.asarray(observation_space[affordance_key].nvec).reshape(-1)
+    if nvec.shape[0] != 2:
+        raise ValueError(f"{affordance_key!r} must have 2 entries, got nvec {nvec.tolist()}")
+    if int(nvec[0]) != g.n_manipulations:
+        raise ValueError(
+            f"graph has {g.n_manipulations} manipulations but {affordance_key!r} has "
+            f"{int(nvec[0])} manipulation values"
+        )
+    if int(nvec[1]) != g.n_targets:
+        raise ValueError(
+            f"graph has {g.n_targets} targets but {affordance_key!r} has {int(nvec[1])} "
+            "target values"
+        )
+    shape = tuple(observation_space[detections_key].shape)
+    if shape != (g.n_tools, DETECTION_WIDTH):
+        rows = shape[0] if shape else 0
+        raise ValueError(
+            f"graph has {g.n_tools} tools but {detections_key!r} has {rows} rows "
+            f"(shape {shape}, expected ({g.n_tools}, {DETECTION_WIDTH}))"
+        )
+
+
 class OMGExtractor(BaseFeaturesExtractor):
     """Object-to-Manipulation Graph features for SB3 policies (see the module docstring).
 
@@ -175,25 +222,28 @@ class OMGExtractor(BaseFeaturesExtractor):
 
     :param observation_space: Dict with ``rgb`` (Box uint8 (3, H, W)), ``affordance``
         (MultiDiscrete([n_manipulations, n_targets])) and ``detections`` (Box float32
-        (n_tools, 5)); key names are set below.
+        (n_tools, 5)); the key names are arguments below.
     :param graph: an :class:`~affnav_sb3.graph.omg.OMGraph`, its ``to_dict()`` form, or a path to
         its JSON file. Node order must match the observation: manipulations = affordance index 0,
         targets = affordance index 1, tools = detection rows.
     :param classifier_path: checkpoint of a trained ``ManipulationClassifier``; it is frozen.
-        If None, a randomly initialised classifier (seeded by ``classifier_seed``, width
-        ``classifier_width``) is frozen instead: a fixed random-feature encoder, useful for
-        toy envs and tests, not a substitute for a trained one. The path must exist when the
-        model is built, also when a saved model is loaded (its weights then come from the zip).
+        If None, an untrained classifier (seeded by ``classifier_seed``, width
+        ``classifier_width``, see :func:`~affnav_sb3.perception.manipulation.random_classifier`)
+        is frozen instead: a fixed random-feature encoder for toy envs and tests, no substitute
+        for a trained one. A given path must exist whenever the model is built, also when a
+        saved model is loaded (the weights then come from the zip).
     :param gcn_preset: key of :data:`~affnav_sb3.graph.gcn.GCN_PRESETS` (``"cpu"``/``"paper"``).
-    :param gcn_widths: explicit widths of the GCN layers, overriding ``gcn_preset``.
+    :param gcn_widths: explicit GCN layer widths, overriding ``gcn_preset``.
     :param use_graph: include the ``|V|``-dim graph embedding.
     :param use_affordance: include the affordance embedding (manipulation + target node).
+    :param rgb_branch: ``"frozen"`` (paper's BASELINE encoder on the frozen ResNet) or ``"cnn"``
+        (a trainable Nature-DQN CNN).
     :param appearance_dim: width of the learned projection of a tool's RoI-pooled features.
     :param appearance_stage: ResNet stage (1-4) whose feature map is RoI-pooled.
     :param semantic_dim: output of the semantic branch (512 in the paper).
     :param rgb_dim: output of the RGB branch.
-    :param hidden_dim: the shared FC + ReLU at the end (512 in the paper); None leaves it out
-        and makes ``features_dim`` the raw concatenation.
+    :param hidden_dim: the shared FC + ReLU at the end (512 in the paper); None leaves it out and
+        makes ``features_dim`` the raw concatenation.
     :param phrase_vectors: optional ``(n_manipulations, n_targets, d)`` table of whole-phrase
         vectors ("heat bread") for the semantic branch; by default the branch reads the
         manipulation's and the target's node word vectors, concatenated.
@@ -211,6 +261,7 @@ class OMGExtractor(BaseFeaturesExtractor):
         rgb_key: str = "rgb",
         affordance_key: str = "affordance",
         detections_key: str = "detections",
+        rgb_branch: str = "frozen",
         appearance_dim: int = 64,
         appearance_stage: int = 2,
         semantic_dim: int = 512,
@@ -220,47 +271,42 @@ class OMGExtractor(BaseFeaturesExtractor):
         classifier_width: float = CPU_WIDTH,
         classifier_seed: int = 0,
     ) -> None:
-        super().__init__(observation_space, features_dim=1)  # set for real below
+        super().__init__(observation_space, features_dim=1)  # the real size is set below
         _check_space(observation_space, rgb_key, affordance_key, detections_key)
         g = OMGraph.coerce(graph)
+        _check_graph_matches(g, observation_space, affordance_key, detections_key)
+        if rgb_branch not in RGB_BRANCHES:
+            raise ValueError(f"rgb_branch must be one of {RGB_BRANCHES}, got {rgb_branch!r}")
+        if gcn_widths is None:
+            if gcn_preset not in GCN_PRESETS:
+                raise ValueError(
+                    f"unknown gcn_preset {gcn_preset!r}; choose from {list(GCN_PRESETS)}"
+                )
+            gcn_widths = GCN_PRESETS[gcn_preset]
         self.rgb_key, self.affordance_key, self.detections_key = (
             rgb_key,
             affordance_key,
             detections_key,
         )
         self.use_graph, self.use_affordance = bool(use_graph), bool(use_affordance)
-        self.n_manipulations, self.n_tools, self.n_targets = g.n_manipulations, g.n_tools, g.n_targets
+        self.uses_gcn = self.use_graph or self.use_affordance
+        self.rgb_branch = rgb_branch
+        self.n_manipulations, self.n_tools, self.n_targets = (
+            g.n_manipulations,
+            g.n_tools,
+            g.n_targets,
+        )
         self.node_names = g.node_names
+        image_shape = tuple(int(s) for s in observation_space[rgb_key].shape)
 
-        # --- the graph must describe this observation space -------------------------------
-        nvec = np.asarray(observation_space[affordance_key].nvec).reshape(-1)
-        if nvec.shape[0] != 2:
-            raise ValueError(f"{affordance_key!r} must have 2 entries, got nvec {nvec.tolist()}")
-        if int(nvec[0]) != g.n_manipulations:
-            raise ValueError(
-                f"graph has {g.n_manipulations} manipulations but {affordance_key!r} has "
-                f"{int(nvec[0])} manipulation values"
-            )
-        if int(nvec[1]) != g.n_targets:
-            raise ValueError(
-                f"graph has {g.n_targets} targets but {affordance_key!r} has {int(nvec[1])} "
-                "target values"
-            )
-        det_shape = tuple(observation_space[detections_key].shape)
-        if det_shape != (g.n_tools, DETECTION_WIDTH):
-            rows = det_shape[0] if det_shape else 0
-            raise ValueError(
-                f"graph has {g.n_tools} tools but {detections_key!r} has {rows} rows "
-                f"(shape {det_shape}, expected ({g.n_tools}, {DETECTION_WIDTH}))"
-            )
-
-        # --- semantic branch ----------------------------------------------------------------
+        # --- semantic branch -------------------------------------------------------------
         vectors = th.as_tensor(g.node_vectors)
         self.register_buffer("manipulation_vectors", vectors[: g.n_manipulations].clone())
         self.register_buffer("target_vectors", vectors[g.target_slice].clone())
+        self.phrase_vectors: th.Tensor | None
         if phrase_vectors is not None:
             pv = th.as_tensor(np.asarray(phrase_vectors, dtype=np.float32))
-            if pv.ndim != 3 or pv.shape[:2] != (g.n_manipulations, g.n_targets):
+            if pv.ndim != 3 or tuple(pv.shape[:2]) != (g.n_manipulations, g.n_targets):
                 raise ValueError(
                     f"phrase_vectors has shape {tuple(pv.shape)}, expected "
                     f"({g.n_manipulations}, {g.n_targets}, d)"
@@ -268,14 +314,13 @@ class OMGExtractor(BaseFeaturesExtractor):
             self.register_buffer("phrase_vectors", pv)
             semantic_in = int(pv.shape[2])
         else:
-            self.phrase_vectors: th.Tensor | None = None
+            self.phrase_vectors = None
             semantic_in = 2 * g.word_dim
         self.semantic = nn.Sequential(nn.Linear(semantic_in, semantic_dim), nn.ReLU())
-        self.rgb = RGBEncoder(observation_space[rgb_key].shape, rgb_dim)
 
-        # --- the graph (only built when an ablation reads it) ------------------------------
-        self.uses_gcn = self.use_graph or self.use_affordance
-        if self.uses_gcn:
+        # --- the frozen classifier (only when a branch reads it) ---------------------------
+        self.classifier: FrozenModule | None = None
+        if self.uses_gcn or rgb_branch == "frozen":
             classifier = self._make_classifier(
                 classifier_path, g.n_manipulations, classifier_width, classifier_seed
             )
@@ -284,17 +329,30 @@ class OMGExtractor(BaseFeaturesExtractor):
                     f"graph has {g.n_manipulations} manipulations but the classifier has "
                     f"{classifier.n_manipulations} outputs"
                 )
+            # Frozen forever, so fold BatchNorm into the convs (same function, half the layers)
+            # and use channels-last convs: together about 2x faster on CPU.
+            classifier.backbone.fold_batchnorm()
+            classifier.to(memory_format=th.channels_last)  # type: ignore[call-overload]
             self.classifier = FrozenModule(classifier)
+            with th.no_grad():
+                maps, _, _ = classifier.forward_maps(th.zeros(1, *image_shape))
+
+        # --- RGB branch ------------------------------------------------------------------
+        if rgb_branch == "frozen":
+            self.rgb: nn.Module = ConvMapHead(maps[-1].shape[1:], rgb_dim)
+        else:
+            self.rgb = NatureCNN(image_shape, rgb_dim)
+
+        # --- the graph (only built when an ablation reads it) ------------------------------
+        if self.uses_gcn:
+            assert self.classifier is not None
+            cls = self.classifier.module
             self.appearance_stage = int(appearance_stage)
-            self.appearance = nn.Linear(classifier.map_channels(appearance_stage), appearance_dim)
-            # One padded visual width for all node kinds, so every node shares W^0.
-            self.visual_dim = max(classifier.feature_dim, DETECTION_WIDTH + appearance_dim)
-            if gcn_widths is None:
-                if gcn_preset not in GCN_PRESETS:
-                    raise ValueError(
-                        f"unknown gcn_preset {gcn_preset!r}; choose from {list(GCN_PRESETS)}"
-                    )
-                gcn_widths = GCN_PRESETS[gcn_preset]
+            self.appearance = nn.Linear(cls.map_channels(appearance_stage), appearance_dim)
+            self.manip_visual_dim = cls.feature_dim
+            self.tool_visual_dim = DETECTION_WIDTH + appearance_dim
+            # One padded visual width for all node kinds, so that every node shares W^0.
+            self.visual_dim = max(self.manip_visual_dim, self.tool_visual_dim)
             self.register_buffer("node_vectors", vectors.clone())
             self.gcn = GCN(
                 g.normalized_adjacency(),
@@ -304,12 +362,12 @@ class OMGExtractor(BaseFeaturesExtractor):
             )
             self.readout = nn.Linear(self.gcn.out_features, 1) if self.use_graph else None
 
-        # --- sizes from one forward pass, not by hand ---------------------------------------
+        # --- sizes from one forward pass, not by hand ------------------------------------
         with th.no_grad():
             sample = {
                 k: th.as_tensor(np.asarray(v))[None] for k, v in observation_space.sample().items()
             }
-            fused = self._fuse(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
+            fused = self.fuse(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
         self.fused_dim = int(fused.shape[1])
         if hidden_dim:
             self.hidden: nn.Module = nn.Sequential(nn.Linear(self.fused_dim, hidden_dim), nn.ReLU())
@@ -322,47 +380,85 @@ class OMGExtractor(BaseFeaturesExtractor):
     def _make_classifier(
         path: str | os.PathLike[str] | None, n_manipulations: int, width: float, seed: int
     ) -> ManipulationClassifier:
-        if path is not None:
-            if not os.path.isfile(path):
-                raise FileNotFoundError(
-                    f"manipulation classifier checkpoint not found: {path}. It is needed to "
-                    "build the extractor, also when loading a saved model; pass "
-                    "custom_objects={'policy_kwargs': ...} to load() to point elsewhere."
-                )
-            return load_classifier(path)
-        # Seeded apart from the global RNG: the same random encoder every time, and building it
-        # does not shift the random stream the rest of the policy is initialised from.
-        with th.random.fork_rng(devices=[]):
-            th.manual_seed(seed)
-            return ManipulationClassifier(n_manipulations, width=width).eval()
+        if path is None:
+            return random_classifier(n_manipulations, width=width, seed=seed)
+        if not os.path.isfile(path):
+            raise FileNotFoundError(
+                f"manipulation classifier checkpoint not found: {path}. It is needed to build "
+                "the extractor, also when loading a saved model; pass "
+                "custom_objects={'policy_kwargs': ...} to load() to point elsewhere."
+            )
+        return load_classifier(path)
 
-    # ---------------------------------------------------------------------------- forward
-    def node_features(self, rgb: th.Tensor, detections: th.Tensor) -> th.Tensor:
-        """Per-sample visual node features ``(B, |V|, visual_dim)``; the word-vector half of
-        each node is added inside the GCN's first layer as constant features."""
-        return self._assemble(*self._classify(rgb), detections)
-
-    def _classify(self, rgb: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    # ------------------------------------------------------------------------------ parts
+    def classify(self, rgb: th.Tensor) -> tuple[list[th.Tensor], th.Tensor, th.Tensor]:
+        """Frozen classifier pass: ``(stage maps, A_hat, logits)``, no gradient."""
+        assert self.classifier is not None
         with th.no_grad():
-            return self.classifier.module.forward_with_map(rgb, self.appearance_stage)
+            return self.classifier.module.forward_maps(
+                rgb.contiguous(memory_format=th.channels_last)
+            )
 
-    def _assemble(
-        self, fmap: th.Tensor, a_hat: th.Tensor, logits: th.Tensor, detections: th.Tensor
-    ) -> th.Tensor:
-        b = a_hat.shape[0]
-        # Manipulation nodes: the shared feature A_hat re-weighted by each P_i.
-        manip = th.sigmoid(logits)[:, :, None] * a_hat[:, None, :]  # (B, M, Fa)
-        # Tool nodes: detection || projected RoI appearance, zero where not detected.
-        pooled, valid = roi_average_pool(fmap, detections[..., 1:5])
+    def tool_features(self, feature_map: th.Tensor, detections: th.Tensor) -> th.Tensor:
+        """Tool-node visual features ``(B, T, 5 + appearance_dim)``: detection || projected
+        RoI appearance, zero where the tool is not detected."""
+        pooled, valid = roi_average_pool(feature_map, detections[..., 1:5])
         detected = (valid & (detections[..., 0] > 0)).to(pooled.dtype)[..., None]
-        tool = th.cat([detections, self.appearance(pooled)], dim=-1) * detected  # (B, T, 5+A)
-        pad = self.visual_dim
-        manip = nn.functional.pad(manip, (0, pad - manip.shape[-1]))
-        tool = nn.functional.pad(tool, (0, pad - tool.shape[-1]))
-        target = manip.new_zeros((b, self.n_targets, pad))
-        return th.cat([manip, tool, target], dim=1)
+        return th.cat([detections, self.appearance(pooled)], dim=-1) * detected
 
-    def _fuse(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+    def node_features(self, rgb: th.Tensor, detections: th.Tensor) -> th.Tensor:
+        """The zero-padded per-sample visual node features ``X_vis`` ``(B, |V|, visual_dim)``, in
+        graph order; the full ``H^0`` is ``[X_vis || node word vectors]``. :meth:`fuse` never
+        builds this tensor (see :meth:`gcn_output`); it is the reference definition."""
+        maps, a_hat, logits = self.classify(rgb)
+        manip = th.sigmoid(logits)[:, :, None] * a_hat[:, None, :]  # A_hat * P_i
+        tool = self.tool_features(maps[self.appearance_stage - 1], detections)
+        pad = self.visual_dim
+        target = manip.new_zeros((manip.shape[0], self.n_targets, pad))
+        return th.cat(
+            [
+                F.pad(manip, (0, pad - manip.shape[-1])),
+                F.pad(tool, (0, pad - tool.shape[-1])),
+                target,
+            ],
+            dim=1,
+        )
+
+    def gcn_output(
+        self,
+        a_hat: th.Tensor,
+        logits: th.Tensor,
+        feature_map: th.Tensor,
+        detections: th.Tensor,
+    ) -> th.Tensor:
+        """Final node vectors ``H^L`` ``(B, |V|, F_out)``.
+
+        Equal to ``self.gcn(self.node_features(...), static=self.node_vectors)``, but builds the
+        first layer's product ``H^0 W^0`` from its structure instead of a dense matmul: padding
+        rows multiply nothing, target rows have no per-sample part, and manipulation rows are
+        rank one, ``(A_hat * P_i) W = P_i (A_hat W)``. With 60 target nodes and 5 manipulations
+        out of ~100 nodes this removes most of the first layer's cost.
+        """
+        w0 = self.gcn.layers[0].weight
+        w_visual, w_word = w0[: self.visual_dim], w0[self.visual_dim :]
+        static = self.node_vectors @ w_word  # (|V|, F1), same for every sample
+        m, t0 = self.n_manipulations, self.n_manipulations + self.n_tools
+        manip = (
+            th.sigmoid(logits)[:, :, None] * (a_hat @ w_visual[: self.manip_visual_dim])[:, None]
+        )
+        tool = self.tool_features(feature_map, detections) @ w_visual[: self.tool_visual_dim]
+        h0 = th.cat(
+            [
+                manip + static[:m],
+                tool + static[m:t0],
+                static[t0:].expand(a_hat.shape[0], -1, -1),
+            ],
+            dim=1,
+        )
+        return self.gcn.forward_projected(h0)
+
+    def fuse(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+        """The concatenated branch outputs before the shared hidden layer ``(B, fused_dim)``."""
         rgb = obs[self.rgb_key]
         aff = obs[self.affordance_key]
         manip_oh = aff[:, : self.n_manipulations]
@@ -374,23 +470,28 @@ class OMGExtractor(BaseFeaturesExtractor):
             phrase = th.cat(
                 [manip_oh @ self.manipulation_vectors, target_oh @ self.target_vectors], dim=1
             )
-        parts = [self.rgb(rgb), self.semantic(phrase)]
+        parts = [self.semantic(phrase)]
+        if self.classifier is not None:
+            maps, a_hat, logits = self.classify(rgb)
+        if self.rgb_branch == "frozen":
+            parts.insert(0, self.rgb(maps[-1]))
+        else:
+            parts.insert(0, self.rgb(rgb))
         if self.uses_gcn:
-            fmap, a_hat, logits = self._classify(rgb)
-            x = self._assemble(fmap, a_hat, logits, obs[self.detections_key])
-            h = self.gcn(x, static=self.node_vectors)  # (B, |V|, F_out)
-            if self.use_graph:
-                assert self.readout is not None
-                parts.append(self.readout(h).squeeze(-1))  # (B, |V|)
+            h = self.gcn_output(
+                a_hat, logits, maps[self.appearance_stage - 1], obs[self.detections_key]
+            )
+            if self.readout is not None:
+                parts.append(self.readout(h).squeeze(-1))  # graph embedding (B, |V|)
             if self.use_affordance:
-                m = self.n_manipulations
-                t0 = m + self.n_tools
+                m, t0 = self.n_manipulations, self.n_manipulations + self.n_tools
+                # Gather the affordance's two nodes by their one-hots, batched.
                 parts.append(th.einsum("bm,bmf->bf", manip_oh, h[:, :m]))
                 parts.append(th.einsum("bg,bgf->bf", target_oh, h[:, t0:]))
         return th.cat(parts, dim=1)
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
-        return self.hidden(self._fuse(observations))
+        return self.hidden(self.fuse(observations))
 
 
 def omg_policy_kwargs(
@@ -401,23 +502,22 @@ def omg_policy_kwargs(
     ortho_init: bool = False,
     **extractor_kwargs: Any,
 ) -> dict[str, Any]:
-    """``policy_kwargs`` for A2C/PPO (``MultiInputPolicy``) with the paper's architecture.
+    """``policy_kwargs`` for A2C/PPO ``"MultiInputPolicy"`` with the paper's architecture.
 
     - ``net_arch=[]``: the extractor already ends in the A3C's shared FC 512 + ReLU, so the
       action and value heads sit directly on it (``net_arch=[512]`` would instead give the
       actor and the critic separate hidden layers).
     - ``share_features_extractor=True``: one extractor for actor and critic, as in A3C.
-    - ``ortho_init=False``: keep this extractor's initialisation (Xavier GCN, PyTorch defaults
-      elsewhere). The extractor is safe with True as well; see the module docstring.
+    - ``ortho_init=False``: keep this extractor's own initialisation (Xavier GCN, PyTorch
+      defaults elsewhere). The extractor is also safe with True; see the module docstring.
 
     :param ablation: a key of :data:`ABLATIONS` (``rgb``, ``graph``, ``affor``, ``all``).
     :param extractor_kwargs: any other :class:`OMGExtractor` argument.
     """
     if ablation not in ABLATIONS:
         raise ValueError(f"unknown ablation {ablation!r}; choose from {list(ABLATIONS)}")
-    g = OMGraph.coerce(graph)
     kwargs: dict[str, Any] = dict(
-        graph=g.to_dict(),
+        graph=OMGraph.coerce(graph).to_dict(),
         classifier_path=None if classifier_path is None else os.fspath(classifier_path),
         gcn_preset=gcn_preset,
         **ABLATIONS[ablation],

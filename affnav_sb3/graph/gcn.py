@@ -66,13 +66,11 @@ class GraphConvolution(nn.Module):
         if self.bias is not None:
             nn.init.zeros_(self.bias)
 
-    def forward(
-        self, x: th.Tensor, adjacency: th.Tensor, static: th.Tensor | None = None
-    ) -> th.Tensor:
-        """:param x: ``(B, |V|, in_features)``.
-        :param adjacency: ``(|V|, |V|)`` normalised adjacency.
-        :param static: ``(|V|, static_features)`` or None.
-        :return: ``(B, |V|, out_features)``.
+    def project(self, x: th.Tensor, static: th.Tensor | None = None) -> th.Tensor:
+        """``X W`` for ``X = [x || static]``: ``(B, |V|, in) -> (B, |V|, out)``.
+
+        :param x: ``(B, |V|, in_features)`` per-sample features.
+        :param static: ``(|V|, static_features)`` features shared by all samples, or None.
         """
         if self.in_features:
             h = x @ self.weight[: self.in_features]
@@ -83,11 +81,27 @@ class GraphConvolution(nn.Module):
                 raise ValueError("this layer was built with static_features but got none")
             # (|V|, out) broadcasts over the batch: X W = X_dyn W_dyn + X_static W_static.
             h = h + static @ self.weight[self.in_features :]
-        # Multiplying by B_hat after W is cheaper when out_features < in_features.
+        return h
+
+    def propagate(self, h: th.Tensor, adjacency: th.Tensor) -> th.Tensor:
+        """``act(B_hat h + b)`` for already projected ``h`` ``(B, |V|, out)``."""
+        # (|V|, |V|) @ (B, |V|, F): one broadcast matmul for the whole batch.
         h = adjacency @ h
         if self.bias is not None:
             h = h + self.bias
         return th.relu(h) if self.activation else h
+
+    def forward(
+        self, x: th.Tensor, adjacency: th.Tensor, static: th.Tensor | None = None
+    ) -> th.Tensor:
+        """:param x: ``(B, |V|, in_features)``.
+        :param adjacency: ``(|V|, |V|)`` normalised adjacency.
+        :param static: ``(|V|, static_features)`` or None.
+        :return: ``(B, |V|, out_features)``.
+        """
+        # Projecting before propagating is cheaper when out_features < in_features, and the
+        # product is associative, so the result is the same B_hat X W.
+        return self.propagate(self.project(x, static), adjacency)
 
     def extra_repr(self) -> str:
         return (
@@ -143,7 +157,15 @@ class GCN(nn.Module):
         """
         if x.ndim != 3 or x.shape[1] != self.n_nodes:
             raise ValueError(f"expected (B, {self.n_nodes}, F) node features, got {tuple(x.shape)}")
-        h = self.layers[0](x, self.adjacency, static)
+        return self.forward_projected(self.layers[0].project(x, static))
+
+    def forward_projected(self, h0: th.Tensor) -> th.Tensor:
+        """Run the network from the first layer's projection ``X W^0`` ``(B, |V|, widths[0])``.
+
+        For callers whose node features have structure that makes ``X W^0`` cheaper to build
+        directly (zero rows, rank-one rows) than by a dense product; the result is identical.
+        """
+        h = self.layers[0].propagate(h0, self.adjacency)
         for layer in self.layers[1:]:
             h = layer(h, self.adjacency)
         return h

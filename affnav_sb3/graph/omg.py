@@ -211,7 +211,9 @@ class OMGraph:
             )
         if np.any(totals < 0) or np.any(counts < 0):
             raise ValueError("counts and totals must be non-negative")
-        norm = np.divide(counts, totals[:, None], out=np.zeros_like(counts), where=totals[:, None] > 0)
+        norm = np.divide(
+            counts, totals[:, None], out=np.zeros_like(counts), where=totals[:, None] > 0
+        )
         inter = (np.asarray(interaction, dtype=np.float64) != 0).astype(np.float32)
         names = [*manipulations, *tools, *targets]
         if node_vectors is None:

@@ -41,8 +41,14 @@ def draw_graph(graph: OMGraph, out: str | Path, title: str | None = None, dpi: i
     colors = plt.get_cmap("tab10")
     for i, j in zip(*np.nonzero(graph.cooccurrence), strict=True):
         w = float(graph.cooccurrence[i, j]) / wmax
-        ax.plot([xm, xt], [ym[i], yt[j]], color=colors(i % 10), lw=0.4 + 3.0 * w,
-                alpha=0.25 + 0.7 * w, zorder=1)
+        ax.plot(
+            [xm, xt],
+            [ym[i], yt[j]],
+            color=colors(i % 10),
+            lw=0.4 + 3.0 * w,
+            alpha=0.25 + 0.7 * w,
+            zorder=1,
+        )
     for g, j in zip(*np.nonzero(graph.interaction), strict=True):
         ax.plot([xt, xg], [yt[j], yg[g]], color="0.6", lw=0.5, alpha=0.6, zorder=1)
 

@@ -47,6 +47,7 @@ class ManipulationClassifier(nn.Module):
     :param n_manipulations: N_d, the number of outputs.
     :param width: ResNet channel multiplier (1.0 = standard ResNet-18, 0.25 = CPU size).
     :param manipulations: optional names of the outputs, kept in the checkpoint.
+    :param zero_init_residual: see :class:`~affnav_sb3.perception.resnet.ResNet18`.
     """
 
     def __init__(
@@ -54,6 +55,7 @@ class ManipulationClassifier(nn.Module):
         n_manipulations: int,
         width: float = CPU_WIDTH,
         manipulations: Sequence[str] | None = None,
+        zero_init_residual: bool = True,
     ) -> None:
         super().__init__()
         if n_manipulations < 1:
@@ -65,7 +67,7 @@ class ManipulationClassifier(nn.Module):
         self.n_manipulations = int(n_manipulations)
         self.width = float(width)
         self.manipulations = list(manipulations) if manipulations is not None else None
-        self.backbone = ResNet18(width=width)
+        self.backbone = ResNet18(width=width, zero_init_residual=zero_init_residual)
         self.fc = nn.Linear(self.backbone.out_features, n_manipulations)
         self.register_buffer("mean", th.full((3,), 0.5))
         self.register_buffer("std", th.full((3,), 0.25))
@@ -89,20 +91,44 @@ class ManipulationClassifier(nn.Module):
         features = self.backbone(self._normalise(x))
         return features, self.fc(features)
 
-    def forward_with_map(
-        self, x: th.Tensor, stage: int = 2
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """One pass that also returns an intermediate feature map (for RoI pooling).
+    def forward_maps(self, x: th.Tensor) -> tuple[list[th.Tensor], th.Tensor, th.Tensor]:
+        """One pass that also returns the four stage feature maps (strides 4, 8, 16, 32), for
+        RoI pooling and spatial features.
 
-        :param stage: 1-4; stage 2 has stride 8 (8x8 cells for a 64x64 frame).
-        :return: ``(feature map (B, C, h, w), A_hat, logits)``.
+        :return: ``(maps, A_hat (B, feature_dim), logits (B, n_manipulations))``.
         """
         maps = self.backbone.forward_maps(self._normalise(x))
         features = self.backbone.pool(maps[-1]).flatten(1)
-        return maps[stage - 1], features, self.fc(features)
+        return maps, features, self.fc(features)
 
     def predict_proba(self, x: th.Tensor) -> th.Tensor:
         return th.sigmoid(self.forward(x)[1])
+
+
+def random_classifier(
+    n_manipulations: int, width: float = CPU_WIDTH, seed: int = 0
+) -> ManipulationClassifier:
+    """An untrained classifier that is still a usable fixed random-feature encoder.
+
+    Seeded apart from the global torch RNG, so it is the same network every time and building it
+    does not shift anyone else's random stream. Its BatchNorm statistics are set from seeded
+    noise images (a data-free calibration), so activations stay of order one through the depth
+    instead of growing with every residual block.
+    """
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(seed)
+        model = ManipulationClassifier(n_manipulations, width=width, zero_init_residual=False)
+        for m in model.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                m.momentum = None  # cumulative average over the calibration batches
+        model.train()
+        with th.no_grad():
+            for _ in range(4):
+                model(th.rand(32, 3, 64, 64))
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.momentum = 0.1
+    return model.eval()
 
 
 # --------------------------------------------------------------------------------- checkpoints
@@ -317,7 +343,9 @@ def train_classifier(
             loss_sum += float(loss) * len(idx)
             seen += len(idx)
             bar.update(1)
-            bar.set_postfix(epoch=epoch + 1, loss=f"{loss_sum / seen:.4f}", best_map=f"{best_map:.3f}")
+            bar.set_postfix(
+                epoch=epoch + 1, loss=f"{loss_sum / seen:.4f}", best_map=f"{best_map:.3f}"
+            )
 
         scores = predict_scores(model, vx, device=device) if len(vx) else np.zeros((0, n_d))
         ap = average_precision(scores, vy.numpy())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch as th
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 #: Stage channels of ResNet-18 at width 1.0 and its blocks per stage.
 RESNET18_CHANNELS: tuple[int, int, int, int] = (64, 128, 256, 512)
@@ -36,6 +37,14 @@ class BasicBlock(nn.Module):
                 nn.BatchNorm2d(out_channels),
             )
 
+    def fold_batchnorm(self) -> None:
+        """Fold each BatchNorm into the conv before it (eval-mode statistics); inference only."""
+        self.conv1, self.bn1 = fuse_conv_bn_eval(self.conv1, self.bn1), nn.Identity()
+        self.conv2, self.bn2 = fuse_conv_bn_eval(self.conv2, self.bn2), nn.Identity()
+        if isinstance(self.downsample, nn.Sequential):
+            conv, bn = self.downsample[0], self.downsample[1]
+            self.downsample = nn.Sequential(fuse_conv_bn_eval(conv, bn), nn.Identity())
+
     def forward(self, x: th.Tensor) -> th.Tensor:
         out = self.relu(self.bn1(self.conv1(x)))
         out = self.bn2(self.conv2(out))
@@ -47,9 +56,13 @@ class ResNet18(nn.Module):
 
     :param width: channel multiplier applied to every stage (1.0 = the standard network).
     :param in_channels: image channels.
+    :param zero_init_residual: start each residual branch at zero (good for training from
+        scratch; leave it off for a network used untrained, e.g. as random features).
     """
 
-    def __init__(self, width: float = 1.0, in_channels: int = 3) -> None:
+    def __init__(
+        self, width: float = 1.0, in_channels: int = 3, zero_init_residual: bool = True
+    ) -> None:
         super().__init__()
         if width <= 0:
             raise ValueError(f"width must be positive, got {width}")
@@ -72,6 +85,7 @@ class ResNet18(nn.Module):
             prev = c
         self.stages = nn.ModuleList(stages)
         self.pool = nn.AdaptiveAvgPool2d(1)
+        self.zero_init_residual = zero_init_residual
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -83,13 +97,29 @@ class ResNet18(nn.Module):
                 nn.init.zeros_(m.bias)
         # Zero-init the last BN of each residual branch so every block starts as the identity
         # (Goyal et al. 2017): trains faster from scratch, which is the only way we train it.
-        for m in self.modules():
-            if isinstance(m, BasicBlock):
-                nn.init.zeros_(m.bn2.weight)
+        if self.zero_init_residual:
+            for m in self.modules():
+                if isinstance(m, BasicBlock):
+                    nn.init.zeros_(m.bn2.weight)
 
     @property
     def out_features(self) -> int:
         return self.channels[-1]
+
+    def fold_batchnorm(self) -> ResNet18:
+        """Fold every BatchNorm into its conv, in place, using the running statistics.
+
+        The result computes the same function as the eval-mode network with half the layers,
+        which roughly halves CPU time for small batches; it can no longer be trained. Used for
+        the frozen classifier inside the RL extractor.
+        """
+        self.eval()
+        self.stem[0] = fuse_conv_bn_eval(self.stem[0], self.stem[1])
+        self.stem[1] = nn.Identity()
+        for m in self.modules():
+            if isinstance(m, BasicBlock):
+                m.fold_batchnorm()
+        return self
 
     def forward_maps(self, x: th.Tensor) -> list[th.Tensor]:
         """The output of each of the four stages (strides 4, 8, 16, 32 of the input)."""

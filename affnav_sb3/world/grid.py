@@ -118,6 +118,19 @@ class NavGrid:
         per = len(ROTATIONS) * len(HORIZONS)
         return (pos[:, None] * per + np.arange(per)[None, :]).ravel()
 
+    def distances_from(self, state: int) -> np.ndarray:
+        """Fewest movement actions from ``state`` to every state (``-1`` where unreachable)."""
+        dist = np.full(self.n_states, -1, dtype=np.int32)
+        dist[state] = 0
+        frontier, d = np.array([state]), 0
+        while frontier.size:
+            d += 1
+            nxt = np.unique(self.transitions[frontier].ravel())
+            nxt = nxt[dist[nxt] < 0]
+            dist[nxt] = d
+            frontier = nxt
+        return dist
+
     def distances_to(self, positions) -> np.ndarray:
         """Fewest movement actions from every state to any state at ``positions``
         (``-1`` where unreachable). Add 1 for the final Done to get L."""

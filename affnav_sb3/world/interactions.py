@@ -46,7 +46,8 @@ def _reach(scene: Scene, obj_id: int, agent_xz: tuple[float, float]) -> Interact
     d = scene.distance_to(obj_id, *agent_xz)
     if d > VISIBILITY_DISTANCE:
         return _fail(f"{obj.type} is out of reach ({d:.2f} m > {VISIBILITY_DISTANCE} m)")
-    seen = scene.visible_objects(*agent_xz)
+    fixed = obj.fixed or any(scene.objects[a].fixed for a in scene.ancestors(obj_id))
+    seen = scene.visible_objects(*agent_xz, static=fixed)
     if obj_id not in seen and not any(a in seen for a in scene.ancestors(obj_id)):
         return _fail(f"{obj.type} is not visible from here")
     return OK
@@ -276,8 +277,14 @@ def give(scene: Scene, type_name: str, **state) -> int:
 
     if scene.held is not None:
         raise RuntimeError("give() needs an empty hand")
-    spare = next((o for o in scene.objects if o.type == type_name and o.position[2] < -1
-                  and o.parent is None and not o.fixed), None)
+    spare = next(
+        (
+            o
+            for o in scene.objects
+            if o.type == type_name and o.position[2] < -1 and o.parent is None and not o.fixed
+        ),
+        None,
+    )
     if spare is None:
         spare = scene.add_object(type_name, (0.0, 0.0, -20.0), 0)
         scene._refresh_lut()

@@ -110,6 +110,7 @@ class Scene:
         self.objects: list[SceneObject] = []
         self.held: int | None = None  # the object in the agent's hand
         self._visible_cache: dict[tuple[float, float, int], frozenset[int]] = {}
+        self._static_visible: dict[tuple[float, float], frozenset[int]] = {}
         self._moves = 0  # bumps when a movable object moves, invalidating visibility
         self._uid_to_obj: dict[int, int] = {}
         self._visual_cache: dict[tuple, int] = {}
@@ -353,9 +354,20 @@ class Scene:
         dy = max(lo[1] - z, 0.0, z - hi[1])
         return math.hypot(dx, dy)
 
-    def visible_objects(self, x: float, z: float, resolution: int = 48) -> frozenset[int]:
+    def visible_objects(
+        self, x: float, z: float, resolution: int = 48, static: bool = False
+    ) -> frozenset[int]:
         """O(p): objects in the segmentation from (x, z) at any rotation and horizon, within
-        :data:`VISIBILITY_DISTANCE`. Cached until a movable object moves."""
+        :data:`VISIBILITY_DISTANCE`. Cached until a movable object moves.
+
+        :param static: reuse the first answer for this place even after objects moved; right for
+            asking about furniture, which never moves and is not hidden by small objects.
+        """
+        if static:
+            place = (round(x, 3), round(z, 3))
+            if place not in self._static_visible:
+                self._static_visible[place] = self.visible_objects(x, z, resolution)
+            return self._static_visible[place]
         key = (round(x, 3), round(z, 3), self._moves)
         if key in self._visible_cache:
             return self._visible_cache[key]

@@ -1,0 +1,71 @@
+"""Episodes: a scene, an affordance and a start state, with every target place and L.
+
+L counts the final Done, so an agent that walks a shortest path and stops has P = L.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from affnav_sb3.world.floorplans import make_floorplan
+from affnav_sb3.world.grid import NavGrid
+from affnav_sb3.world.scene import ROTATIONS
+
+_GRIDS: dict[str, NavGrid] = {}
+
+
+def grid_for(floorplan: str) -> NavGrid:
+    """The (pure-Python) navigation grid of a floorplan, built once per process."""
+    if floorplan not in _GRIDS:
+        _GRIDS[floorplan] = NavGrid(make_floorplan(floorplan))
+    return _GRIDS[floorplan]
+
+
+def sample_episode(
+    scene: dict, affordance: str, rng: np.random.Generator, episode_id: int = -1
+) -> dict:
+    """Draw a start state: a reachable position that is not a target place, a random rotation,
+    horizon 0.
+
+    :param scene: a ``scene.json`` record.
+    """
+    grid = grid_for(scene["floorplan"])
+    targets = sorted(scene["targets"][affordance])
+    free = np.setdiff1d(np.arange(grid.n_positions), targets)
+    pos = int(free[rng.integers(len(free))])
+    rot = int(ROTATIONS[rng.integers(len(ROTATIONS))])
+    start = grid.state_id(pos, rot, 0)
+    dist = grid.distances_from(start)
+    per_target = [int(dist[grid.states_at([t])].min()) for t in targets]
+    nearest = targets[int(np.argmin(per_target))]
+    x, z = grid.positions[pos]
+    manipulation, target = scene["affordance_pairs"][affordance]
+    return {
+        "episode_id": episode_id,
+        "scene": scene["scene"],
+        "floorplan": scene["floorplan"],
+        "affordance": affordance,
+        "manipulation": manipulation,
+        "target": target,
+        "start": [float(x), float(z), rot, 0],
+        "start_position": pos,
+        "target_places": targets,
+        "nearest_target": int(nearest),
+        "shortest_path_length": int(min(per_target)) + 1,
+    }
+
+
+def fixed_episodes(scenes: list[dict], affordances: list[str], n: int, seed: int) -> list[dict]:
+    """The fixed val or test set: ``n`` episodes spread evenly over the affordances that these
+    scenes afford, object arrangements varied through the scenes' variants."""
+    rng = np.random.default_rng(seed)
+    offering = {a: [s for s in scenes if s["targets"].get(a)] for a in affordances}
+    usable = [a for a in affordances if offering[a]]
+    out: list[dict] = []
+    if not usable:
+        return out
+    for k in range(n):
+        aff = usable[k % len(usable)]
+        scene = offering[aff][int(rng.integers(len(offering[aff])))]
+        out.append(sample_episode(scene, aff, rng, episode_id=k))
+    return out

@@ -1,0 +1,306 @@
+"""``python -m affnav_sb3.collect``: mine target places (Algorithm 1) and write the dataset.
+
+    python -m affnav_sb3.collect --preset small --out ~/.cache/affnav_sb3/small --workers 2
+
+An interrupted build continues with ``--resume``: complete scenes (their hash checks) are kept,
+and the result equals an uninterrupted build byte for byte.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from affnav_sb3.benchmark import store
+from affnav_sb3.benchmark.affordances import candidate_affordances
+from affnav_sb3.benchmark.episodes import fixed_episodes
+from affnav_sb3.planning import MANIPULATIONS
+from affnav_sb3.world.catalog import tool_type_names
+from affnav_sb3.world.floorplans import GENERATOR_VERSION, floorplan_names
+
+# Floorplans per room type and split, variants per floorplan, episodes per fixed split.
+PRESETS = {
+    "tiny": {"floorplans": {"train": 1, "val": 1, "test": 1}, "variants": 1, "episodes": 60},
+    "small": {"floorplans": {"train": 3, "val": 1, "test": 1}, "variants": 2, "episodes": 1000},
+    "full": {"floorplans": {"train": 20, "val": 5, "test": 5}, "variants": 5, "episodes": 1000},
+}
+DEFAULT_ROOT = Path(os.environ.get("AFFNAV_HOME", Path.home() / ".cache" / "affnav_sb3"))
+_PLANNER = None
+
+
+def preset_scenes(preset: str, seed: int = 0) -> list[tuple[str, int, str]]:
+    """``(floorplan, variant, split)`` of every scene in a preset."""
+    if preset not in PRESETS:
+        raise ValueError(f"Unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
+    cfg = PRESETS[preset]
+    out = []
+    for room in ("Kitchen", "LivingRoom", "Bedroom", "Bathroom"):
+        for split, n in cfg["floorplans"].items():
+            for fp in floorplan_names(room, split)[:n]:
+                out += [(fp, seed * 10_000 + v, split) for v in range(cfg["variants"])]
+    return out
+
+
+def mine_scene(task: tuple[str, int, str]) -> dict:
+    """Mine one scene into its ``scene.json`` record (runs in a worker)."""
+    global _PLANNER
+    from affnav_sb3.benchmark.mining import SceneMiner
+    from affnav_sb3.planning import Planner
+    from affnav_sb3.world.scene import Scene
+
+    floorplan, variant, split = task
+    if _PLANNER is None:
+        _PLANNER = Planner()
+    scene = Scene(floorplan, variant)
+    miner = SceneMiner(scene, _PLANNER)
+    targets = miner.mine()
+    relation = miner.probe_interactions(sorted({a.target for a in miner.affordances}))
+    for aff, used in miner.successful_tools.items():  # tools of plans that really worked
+        relation[aff.target] = sorted(set(relation.get(aff.target, [])) | used)
+    cooc: dict[str, Counter] = defaultdict(Counter)
+    places: Counter = Counter()
+    for aff, ks in targets.items():
+        for k in ks:
+            places[aff.manipulation] += 1
+            cooc[aff.manipulation].update(
+                {scene.objects[i].type for i in miner.visible[k] if scene.objects[i].kind.is_tool}
+            )
+    record = {
+        "scene": scene.name,
+        "floorplan": floorplan,
+        "variant": variant,
+        "split": split,
+        "room_type": scene.floorplan.room_type,
+        "positions": miner.grid.positions.round(3).tolist(),
+        "objects": [
+            {
+                "id": o.id,
+                "type": o.type,
+                "fixed": o.fixed,
+                "aabb": [list(map(lambda v: round(float(v), 4), b)) for b in o.aabb()],
+            }
+            for o in scene.objects
+            if o.position[2] > -1
+        ],
+        "visible": [sorted(v) for v in miner.visible],
+        "targets": {a.phrase: ks for a, ks in sorted(targets.items())},
+        "affordance_pairs": {a.phrase: [a.manipulation, a.target] for a in sorted(targets)},
+        "cooccurrence": {m: dict(sorted(c.items())) for m, c in sorted(cooc.items())},
+        "place_counts": dict(sorted(places.items())),
+        "interaction": relation,
+        "stats": miner.stats.to_json(),
+    }
+    planner_stats = _PLANNER.stats()
+    scene.close()
+    return {"record": record, "planner": planner_stats}
+
+
+def build_graph(train: list[dict], affordances: list[str], pairs: dict[str, list[str]]):
+    """Aggregate the OMG relations over the training scenes."""
+    from affnav_sb3.graph.omg import OMGraph
+    from affnav_sb3.perception.embeddings import load_word_vectors
+
+    tools = tool_type_names()
+    targets = sorted({pairs[a][1] for a in affordances})
+    counts = np.zeros((len(MANIPULATIONS), len(tools)))
+    totals = np.zeros(len(MANIPULATIONS))
+    inter = np.zeros((len(targets), len(tools)))
+    for rec in train:
+        for m, c in rec["cooccurrence"].items():
+            for tool, n in c.items():
+                counts[MANIPULATIONS.index(m), tools.index(tool)] += n
+        for m, n in rec["place_counts"].items():
+            totals[MANIPULATIONS.index(m)] += n
+        for t, ok in rec["interaction"].items():
+            if t in targets:
+                for tool in ok:
+                    inter[targets.index(t), tools.index(tool)] = 1
+    wv = load_word_vectors()
+    names = [*MANIPULATIONS, *tools, *targets]
+    vectors = np.stack([wv.phrase(n) for n in names])
+    return OMGraph.from_counts(
+        MANIPULATIONS, tools, targets, counts, totals, inter, node_vectors=vectors
+    )
+
+
+def collect(
+    preset: str,
+    out: Path,
+    workers: int = 1,
+    resume: bool = False,
+    seed: int = 0,
+    ray_address: str | None = None,
+    quiet: bool = False,
+) -> dict:
+    """Build (or resume) a dataset and return its summary."""
+    t0 = time.time()
+    out = Path(out).expanduser()
+    tasks = preset_scenes(preset, seed)
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise SystemExit(
+            f"error: {out} is not empty; pass --resume to continue a build there, "
+            "or choose another --out"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    names = [f"{fp}_{v}" for fp, v, _ in tasks]
+    todo = [t for t, n in zip(tasks, names) if not store.scene_complete(out, n)]
+    planner_calls = planner_hits = 0
+    bar = tqdm(
+        total=len(tasks),
+        initial=len(tasks) - len(todo),
+        desc="mining scenes",
+        unit="scene",
+        disable=quiet,
+    )
+    for result in _run(todo, workers, ray_address):
+        rec = result["record"]
+        store.write_scene(out, rec["scene"], rec)
+        planner_calls, planner_hits = result["planner"]["calls"], result["planner"]["cache_hits"]
+        bar.update()
+    bar.close()
+    records = [store.read_json(out, f"scenes/{n}/scene.json") for n in names]
+    train = [r for r in records if r["split"] == "train"]
+    pairs = {a: p for r in records for a, p in r["affordance_pairs"].items()}
+    order = {a.phrase: k for k, a in enumerate(candidate_affordances())}
+    affordances = sorted(
+        {a for r in train for a, ks in r["targets"].items() if ks}, key=order.__getitem__
+    )
+    per_manip = Counter(pairs[a][0] for a in affordances)
+    store.write_atomic(
+        out / "affordances.json",
+        store.dumps(
+            {
+                "affordances": [
+                    {"phrase": a, "manipulation": pairs[a][0], "target": pairs[a][1]}
+                    for a in affordances
+                ],
+                "per_manipulation": dict(per_manip),
+            }
+        ),
+    )
+    build_graph(train, affordances, pairs).save(out / "graph.json")
+    n_eps = PRESETS[preset]["episodes"]
+    for k, split in enumerate(("val", "test")):
+        scenes = [r for r in records if r["split"] == split]
+        eps = fixed_episodes(scenes, affordances, n_eps, seed=seed * 100 + k + 1)
+        store.write_atomic(
+            out / "episodes" / f"{split}.jsonl", "".join(store.dumps(e) + "\n" for e in eps)
+        )
+    manifest = store.write_manifest(
+        out,
+        {
+            "preset": preset,
+            "seed": seed,
+            "generator_version": GENERATOR_VERSION,
+            "scenes": names,
+            "n_affordances": len(affordances),
+        },
+    )
+    summary = _summary(
+        records, affordances, per_manip, planner_calls, planner_hits, time.time() - t0
+    )
+    if not quiet:
+        print(summary["table"])
+    summary["manifest"] = manifest
+    return summary
+
+
+def _run(todo, workers: int, ray_address: str | None):
+    if ray_address:
+        import ray
+
+        ray.init(
+            address=None if ray_address == "local" else ray_address,
+            ignore_reinit_error=True,
+            log_to_driver=False,
+        )
+        remote = ray.remote(mine_scene)
+        pending = [remote.remote(t) for t in todo]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+        return
+    if workers <= 1:
+        yield from map(mine_scene, todo)
+        return
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap_unordered(mine_scene, todo)
+
+
+def _summary(records, affordances, per_manip, planner_calls, planner_hits, wall) -> dict:
+    per_aff = defaultdict(list)
+    share = []
+    stats = Counter()
+    for r in records:
+        for a in affordances:
+            if a in r["targets"]:
+                per_aff[a].append(len(r["targets"][a]))
+        n = len(r["positions"])
+        union = {k for ks in r["targets"].values() for k in ks}
+        share.append(len(union) / max(n, 1))
+        for key in (
+            "executions",
+            "execution_cache_hits",
+            "accepted_plans",
+            "rejected_plans",
+            "planner_calls",
+        ):
+            stats[key] += r["stats"][key]
+    counts = [np.mean(v) for v in per_aff.values()] or [0]
+    mins = [min(v) for v in per_aff.values()] or [0]
+    lines = [
+        "| quantity | value |",
+        "|---|---|",
+        f"| scenes | {len(records)} |",
+        f"| affordances | {len(affordances)} ("
+        + ", ".join(f"{m} {per_manip.get(m, 0)}" for m in MANIPULATIONS)
+        + ") |",
+        f"| target places per affordance and scene, mean / min | {np.mean(counts):.1f} / "
+        f"{min(mins)} |",
+        f"| share of reachable positions that are a target place of some affordance | "
+        f"{np.mean(share):.1%} |",
+        f"| planner calls (place x affordance) | {stats['planner_calls']} |",
+        f"| planner cache hit rate (this process, last worker) | "
+        f"{planner_hits / max(planner_calls, 1):.1%} |",
+        f"| plans executed in the simulator / execution-cache hits | {stats['executions']} / "
+        f"{stats['execution_cache_hits']} |",
+        f"| planner-accepted but simulator-rejected plans | {stats['rejected_plans']} of "
+        f"{stats['accepted_plans']} ({stats['rejected_plans'] / max(stats['accepted_plans'], 1):.1%}) |",
+        f"| wall time | {wall:.1f} s |",
+    ]
+    return {
+        "table": "\n".join(lines),
+        "affordances": len(affordances),
+        "per_manipulation": dict(per_manip),
+        "wall_s": wall,
+        **stats,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Mine affordance target places and build a dataset.")
+    ap.add_argument("--preset", default="small", help=f"one of {', '.join(PRESETS)}")
+    ap.add_argument("--out", type=Path, help="dataset folder (default: the user cache)")
+    ap.add_argument("--workers", type=int, default=1, help="parallel processes over scenes")
+    ap.add_argument("--resume", action="store_true", help="continue an interrupted build")
+    ap.add_argument("--seed", type=int, default=0, help="dataset seed (variants, episodes)")
+    ap.add_argument("--ray", metavar="ADDRESS", help="run scenes on a Ray cluster ('local')")
+    args = ap.parse_args(argv)
+    if args.preset not in PRESETS:
+        sys.exit(f"error: unknown preset {args.preset!r}; valid presets: {', '.join(PRESETS)}")
+    out = args.out or DEFAULT_ROOT / args.preset
+    collect(args.preset, out, args.workers, args.resume, args.seed, args.ray)
+    print(f"dataset written to {out}")
+
+
+if __name__ == "__main__":
+    main()
