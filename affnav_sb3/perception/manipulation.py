@@ -78,7 +78,7 @@ class ManipulationClassifier(nn.Module):
         return self.backbone.out_features
 
     def map_channels(self, stage: int) -> int:
-        """Channels of the feature map of ``stage`` (1-4) returned by :meth:`forward_with_map`."""
+        """Channels of the feature map of ``stage`` (1-4) returned by :meth:`forward_maps`."""
         return self.backbone.channels[stage - 1]
 
     def _normalise(self, x: th.Tensor) -> th.Tensor:

@@ -1,0 +1,3 @@
+from affnav_sb3.envs.affordance_nav import AffordanceNavEnv
+
+__all__ = ["AffordanceNavEnv"]

@@ -1,0 +1,310 @@
+"""The affordance navigation environment.
+
+## Description
+The agent is given an affordance such as "heat bread" and must walk, from egocentric RGB, to any
+place where it can be done, then issue ``Done``. Target places were mined by Algorithm 1
+(:mod:`affnav_sb3.benchmark.mining`).
+
+## Action Space
+``Discrete(6)``: MoveAhead, RotateLeft, RotateRight, LookUp, LookDown, Done.
+
+## Observation
+A ``Dict``: ``rgb`` (uint8, 3×H×W), ``affordance`` (``MultiDiscrete([5, n_targets])``: the
+manipulation and target indices), ``detections`` (float32, n_tool_types×5: confidence and a
+normalised box per tool type). ``extra_keys`` may add ``depth`` and ``segmentation``.
+
+## Rewards (the paper's Eq. 3)
++5 for Done at the target place nearest the start, +4 for Done at another target place, −0.01
+for every other step (including a Done elsewhere, which ends the episode as a failure).
+
+## Termination
+Done ends the episode. It is truncated after ``max_steps`` (100; 200 in living rooms, as SAVN).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from affnav_sb3.benchmark import store
+from affnav_sb3.benchmark.episodes import grid_for, sample_episode
+from affnav_sb3.envs.frames import CacheBackend, LiveBackend, View
+from affnav_sb3.metrics import spl
+from affnav_sb3.perception.detector import DetectorNoise, GroundTruthDetector
+from affnav_sb3.planning import MANIPULATIONS
+from affnav_sb3.world.grid import ACTIONS
+
+SPLITS = ("train", "val", "test")
+BACKENDS = ("cache", "live")
+EXTRA_KEYS = ("depth", "segmentation")
+REWARD_NEAREST, REWARD_OTHER, STEP_PENALTY = 5.0, 4.0, -0.01
+MAX_STEPS = {"default": 100, "LivingRoom": 200}
+
+
+def default_dataset() -> Path:
+    """The default ``small`` dataset in the user's cache, built with a progress bar if absent."""
+    from affnav_sb3.collect import DEFAULT_ROOT, collect
+
+    root = DEFAULT_ROOT / "small"
+    if not (root / "manifest.json").is_file():
+        print(f"affnav_sb3: building the default 'small' dataset in {root} (a few minutes, once)")
+        collect("small", root, workers=2, resume=True)
+    return root
+
+
+class Dataset:
+    """What the env reads from a dataset folder (verified once per process)."""
+
+    _loaded: dict[Path, Dataset] = {}
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.manifest = store.load_manifest(root)
+        self.affordances = [
+            a["phrase"] for a in store.read_json(root, "affordances.json")["affordances"]
+        ]
+        graph = store.read_json(root, "graph.json")
+        self.tools: list[str] = graph["tools"]
+        self.targets: list[str] = graph["targets"]
+        self.scenes = {
+            n: store.read_json(root, f"scenes/{n}/scene.json") for n in self.manifest["scenes"]
+        }
+        self.episodes = {s: store.read_jsonl(root, f"episodes/{s}.jsonl") for s in ("val", "test")}
+
+    @classmethod
+    def load(cls, root) -> Dataset:
+        root = Path(root).expanduser().resolve()
+        if root not in cls._loaded:
+            cls._loaded[root] = cls(root)
+        return cls._loaded[root]
+
+
+class AffordanceNavEnv(gym.Env):
+    """Affordance navigation on a mined dataset (see the module docstring).
+
+    :param dataset: dataset folder; ``None`` uses (and on first use builds) the default one.
+    :param split: ``"train"`` samples episodes on the fly; ``"val"``/``"test"`` walk the fixed files.
+    :param image_size: side of the square RGB observation.
+    :param backend: ``"cache"`` (pre-rendered, memory-mapped) or ``"live"`` (pybullet per step).
+    :param max_steps: truncation; ``None`` follows the protocol (100, or 200 in living rooms).
+    :param extra_keys: any of ``"depth"`` (live backend) and ``"segmentation"``.
+    :param detector_noise: a :class:`DetectorNoise` (or its kwargs) for a realistic detector.
+    :param scenes: restrict to these scene names (e.g. for a per-room study).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        dataset: str | Path | None = None,
+        split: str = "train",
+        image_size: int = 64,
+        backend: str = "cache",
+        max_steps: int | None = None,
+        extra_keys: tuple[str, ...] = (),
+        detector_noise=None,
+        scenes: list[str] | None = None,
+        render_mode: str | None = None,
+    ):
+        if split not in SPLITS:
+            raise ValueError(f"Unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+        if backend not in BACKENDS:
+            raise ValueError(f"Unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+        bad = [k for k in extra_keys if k not in EXTRA_KEYS]
+        if bad:
+            raise ValueError(f"Unknown extra keys {bad}; valid: {', '.join(EXTRA_KEYS)}")
+        if "depth" in extra_keys and backend != "live":
+            raise ValueError(
+                "the depth key needs backend='live' (the cache stores RGB and segmentation only)"
+            )
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"Unknown render_mode {render_mode!r}; valid: rgb_array")
+        root = default_dataset() if dataset is None else Path(dataset).expanduser()
+        self.data = Dataset.load(root)
+        self.split, self.size, self.render_mode = split, image_size, render_mode
+        self.max_steps = max_steps
+        self.extra_keys = tuple(extra_keys)
+        names = [n for n, r in self.data.scenes.items() if r["split"] == split]
+        if scenes is not None:
+            unknown = sorted(set(scenes) - set(names))
+            if unknown:
+                raise ValueError(f"Unknown {split} scenes {unknown}; valid: {', '.join(names)}")
+            names = list(scenes)
+        self.scene_names = names
+        if not names:
+            raise ValueError(f"dataset {root} has no {split} scenes; {store.rebuild_hint(root)}")
+        aff_set = set(self.data.affordances)
+        self._train_choices = {
+            n: [a for a in self.data.scenes[n]["targets"] if a in aff_set] for n in names
+        }
+        self.episodes = [e for e in self.data.episodes.get(split, []) if e["scene"] in names]
+        self._cursor = 0
+        self.backend = (
+            CacheBackend(root, image_size, self._detector)
+            if backend == "cache"
+            else LiveBackend(image_size, depth="depth" in extra_keys)
+        )
+        self.noise = (
+            DetectorNoise(**detector_noise) if isinstance(detector_noise, dict) else detector_noise
+        )
+        self._detectors: dict[str, GroundTruthDetector] = {}
+        n_tools = len(self.data.tools)
+        obs = {
+            "rgb": spaces.Box(0, 255, (3, image_size, image_size), np.uint8),
+            "affordance": spaces.MultiDiscrete([len(MANIPULATIONS), len(self.data.targets)]),
+            "detections": spaces.Box(0.0, 1.0, (n_tools, 5), np.float32),
+        }
+        if "depth" in extra_keys:
+            obs["depth"] = spaces.Box(0.0, 20.0, (image_size, image_size), np.float32)
+        if "segmentation" in extra_keys:
+            obs["segmentation"] = spaces.Box(
+                -1.0, float(n_tools - 1), (image_size, image_size), np.float32
+            )
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Discrete(len(ACTIONS))
+        self.episode: dict | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _detector(self, record: dict) -> GroundTruthDetector:
+        name = record["scene"]
+        if name not in self._detectors:
+            index = {t: k for k, t in enumerate(self.data.tools)}
+            rows = np.full(max(o["id"] for o in record["objects"]) + 1, -1)
+            for o in record["objects"]:
+                rows[o["id"]] = index.get(o["type"], -1)
+            self._detectors[name] = GroundTruthDetector(rows, len(self.data.tools))
+        return self._detectors[name]
+
+    def _observe(self) -> dict:
+        rec = self.scene
+        view: View = self.backend.view(rec, self.state)
+        det = view.detections if view.detections is not None else self._detector(rec)(view.instance)
+        if self.noise is not None:
+            det = self.noise.apply(det, self.np_random)
+        obs = {"rgb": view.rgb, "affordance": self._affordance_obs.copy(), "detections": det}
+        if "depth" in self.extra_keys:
+            obs["depth"] = np.clip(view.depth, 0, 20).astype(np.float32)
+        if "segmentation" in self.extra_keys:
+            rows = self._detector(rec).rows
+            inst = view.instance.astype(np.int64)
+            obs["segmentation"] = np.where(
+                inst >= 0, rows[np.clip(inst, 0, len(rows) - 1)], -1
+            ).astype(np.float32)
+        return obs
+
+    def _info(self) -> dict:
+        ep = self.episode
+        return {
+            "spl": self._spl,
+            "path_length": self.path_length,
+            "shortest_path_length": ep["shortest_path_length"],
+            "affordance": ep["affordance"],
+            "manipulation": ep["manipulation"],
+            "scene": ep["scene"],
+            "episode_id": ep["episode_id"],
+        }
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if self.split == "train":
+            name = self.scene_names[int(self.np_random.integers(len(self.scene_names)))]
+            if "affordance" in options:
+                aff = options["affordance"]
+                if aff not in self._train_choices[name]:
+                    from affnav_sb3.benchmark.affordances import parse_affordance
+
+                    parse_affordance(aff, [])  # raises with the valid choices
+            choices = self._train_choices[name]
+            aff = options.get("affordance") or choices[int(self.np_random.integers(len(choices)))]
+            self.episode = sample_episode(self.data.scenes[name], aff, self.np_random)
+        else:
+            if not self.episodes:
+                raise ValueError(
+                    f"no {self.split} episodes in {self.data.root}; "
+                    f"{store.rebuild_hint(self.data.root)}"
+                )
+            if "episode_id" in options:
+                k = int(options["episode_id"])
+                if not 0 <= k < len(self.episodes):
+                    raise ValueError(
+                        f"episode_id {k} out of range; valid: 0-{len(self.episodes) - 1}"
+                    )
+                self._cursor = k
+            self.episode = self.episodes[self._cursor % len(self.episodes)]
+            self._cursor = (self._cursor + 1) % len(self.episodes)
+        ep = self.episode
+        self.scene = self.data.scenes[ep["scene"]]
+        self.grid = grid_for(ep["floorplan"])
+        x, z, rot, hor = ep["start"]
+        self.state = self.grid.state_id(self.grid.position_index(x, z), rot, hor)
+        self.targets = set(ep["target_places"])
+        man = MANIPULATIONS.index(ep["manipulation"])
+        self._affordance_obs = np.array(
+            [man, self.data.targets.index(ep["target"])], dtype=np.int64
+        )
+        self.path_length = 0
+        self._spl = 0.0
+        self.trajectory = [self.grid.decode(self.state)[0]]
+        room = self.scene["room_type"]
+        self._limit = self.max_steps or MAX_STEPS.get(room, MAX_STEPS["default"])
+        return self._observe(), self._info()
+
+    def step(self, action):
+        if self.episode is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.action_space.contains(action) and not (
+            np.ndim(action) == 0 and int(action) in range(len(ACTIONS))
+        ):
+            raise ValueError(
+                f"action {action!r} out of range; valid: 0-{len(ACTIONS) - 1} "
+                f"({', '.join(ACTIONS)})"
+            )
+        a = int(action)
+        self.path_length += 1
+        terminated, reward, success = False, STEP_PENALTY, False
+        if ACTIONS[a] == "Done":
+            terminated = True
+            pos = self.grid.decode(self.state)[0]
+            if pos in self.targets:
+                success = True
+                reward = REWARD_NEAREST if pos == self.episode["nearest_target"] else REWARD_OTHER
+        else:
+            self.state = int(self.grid.transitions[self.state, a])
+            self.trajectory.append(self.grid.decode(self.state)[0])
+        truncated = not terminated and self.path_length >= self._limit
+        if terminated or truncated:
+            self._spl = spl(success, self.path_length, self.episode["shortest_path_length"])
+        info = self._info()
+        if terminated or truncated:
+            info["is_success"] = success
+        return self._observe(), reward, terminated, truncated, info
+
+    def oracle_action(self) -> int:
+        """The next action of a shortest path to the nearest target place (then Done)."""
+        if self.grid.decode(self.state)[0] in self.targets:
+            return ACTIONS.index("Done")
+        dist = self._oracle_dist()
+        nxt = self.grid.transitions[self.state]
+        return int(np.argmin(np.where(dist[nxt] >= 0, dist[nxt], 1 << 30)))
+
+    def _oracle_dist(self) -> np.ndarray:
+        key = (self.episode["scene"], self.episode["affordance"])
+        if getattr(self, "_oracle_key", None) != key:
+            self._oracle_key = key
+            self._oracle_cache = self.grid.distances_to(self.targets)
+        return self._oracle_cache
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from affnav_sb3.envs.topdown import side_by_side
+
+        return side_by_side(self)
+
+    def close(self):
+        self.backend.close()

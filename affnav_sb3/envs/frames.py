@@ -1,0 +1,129 @@
+"""Observation backends: render live in pybullet, or read a pre-rendered, memory-mapped cache.
+
+Both return the same :class:`View` for an agent state; the cache is built from the live renderer,
+so its pixels equal the live ones exactly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from affnav_sb3.benchmark.episodes import grid_for
+from affnav_sb3.benchmark.store import DatasetError, write_atomic
+
+
+@dataclass
+class View:
+    rgb: np.ndarray  # (3, H, W) uint8
+    instance: np.ndarray  # (H, W) int16
+    depth: np.ndarray | None = None
+    detections: np.ndarray | None = None  # ground truth, precomputed by the cache
+
+
+class LiveBackend:
+    """Renders each state with pybullet; keeps a few scenes open."""
+
+    def __init__(self, size: int, depth: bool = False, max_open: int = 4):
+        self.size, self.depth, self.max_open = size, depth, max_open
+        self._scenes: dict[str, object] = {}
+
+    def scene(self, record: dict):
+        from affnav_sb3.world.scene import Scene
+
+        name = record["scene"]
+        if name not in self._scenes:
+            if len(self._scenes) >= self.max_open:
+                self._scenes.pop(next(iter(self._scenes))).close()
+            self._scenes[name] = Scene(record["floorplan"], record["variant"])
+        return self._scenes[name]
+
+    def view(self, record: dict, state: int) -> View:
+        scene = self.scene(record)
+        f = scene.render(
+            grid_for(record["floorplan"]).agent_state(state), self.size, depth=self.depth
+        )
+        return View(
+            np.ascontiguousarray(f.rgb.transpose(2, 0, 1)), f.instance.astype(np.int16), f.depth
+        )
+
+    def close(self) -> None:
+        for s in self._scenes.values():
+            s.close()
+        self._scenes.clear()
+
+
+class CacheBackend:
+    """Every agent state of a scene pre-rendered into ``DIR/frames/<scene>_<size>.npz`` arrays,
+    memory-mapped, and checked against a SHA-256 sidecar. Missing scenes are rendered lazily."""
+
+    def __init__(self, dataset: Path, size: int, detector_for, show_progress: bool = True):
+        self.root = Path(dataset) / "frames"
+        self.size = size
+        self.detector_for = detector_for  # record -> GroundTruthDetector
+        self.show_progress = show_progress
+        self._open: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _paths(self, name: str) -> tuple[Path, Path, Path]:
+        base = self.root / f"{name}_{self.size}"
+        return tuple(base.with_suffix(s) for s in (".rgb.npy", ".inst.npy", ".det.npy", ".sha256"))
+
+    def build(self, record: dict) -> None:
+        """Render all states of one scene (what ``collect --frames`` runs)."""
+        live = LiveBackend(self.size)
+        grid = grid_for(record["floorplan"])
+        rgb = np.zeros((grid.n_states, 3, self.size, self.size), dtype=np.uint8)
+        inst = np.zeros((grid.n_states, self.size, self.size), dtype=np.int16)
+        detect = self.detector_for(record)
+        det = np.zeros((grid.n_states, detect.n_rows, 5), dtype=np.float32)
+        for s in tqdm(
+            range(grid.n_states),
+            desc=f"rendering {record['scene']}",
+            unit="frame",
+            disable=not self.show_progress,
+            leave=False,
+            mininterval=2,
+        ):
+            v = live.view(record, s)
+            rgb[s], inst[s], det[s] = v.rgb, v.instance, detect(v.instance)
+        live.close()
+        *paths, p_sha = self._paths(record["scene"])
+        self.root.mkdir(parents=True, exist_ok=True)
+        for path, arr in zip(paths, (rgb, inst, det)):
+            tmp = path.with_name(f".tmp.{path.name}")  # np.save keeps a .npy suffix
+            np.save(tmp, arr)
+            tmp.replace(path)
+        write_atomic(p_sha, " ".join(_digest(p) for p in paths) + "\n")
+
+    def _load(self, record: dict) -> tuple[np.ndarray, ...]:
+        name = record["scene"]
+        if name not in self._open:
+            *paths, p_sha = self._paths(name)
+            if not p_sha.is_file():
+                self.build(record)
+            if p_sha.read_text().split() != [_digest(p) for p in paths]:
+                raise DatasetError(
+                    f"frame cache {paths[0]} does not match {p_sha.name}; delete "
+                    f"{self.root} and rerun (frames are rebuilt lazily)"
+                )
+            self._open[name] = tuple(np.load(p, mmap_mode="r") for p in paths)
+        return self._open[name]
+
+    def view(self, record: dict, state: int) -> View:
+        rgb, inst, det = self._load(record)
+        return View(np.array(rgb[state]), np.array(inst[state]), detections=np.array(det[state]))
+
+    def close(self) -> None:
+        self._open.clear()
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -1,0 +1,143 @@
+"""``python -m affnav_sb3.evaluate``: run the fixed episodes and write results and tables.
+
+python -m affnav_sb3.evaluate --agent oracle --split test --out results/oracle
+python -m affnav_sb3.evaluate --agent logs/a2c/AffNav-AffordanceNav-v0_1/best_model.zip
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+from tqdm import tqdm
+
+import affnav_sb3  # noqa: F401  (registers the envs)
+from affnav_sb3.agents import AGENTS, make_agent
+from affnav_sb3.benchmark.store import DatasetError, write_atomic
+from affnav_sb3.metrics import format_tables, summarize
+
+
+class ModelAgent:
+    """Any saved SB3 model, whatever the algorithm, with its custom extractor."""
+
+    def __init__(self, path: Path, device: str = "cpu"):
+        from affnav_sb3.train import load_model
+
+        self.model = load_model(path, device=device)
+        self.state = None
+
+    def act(self, obs, env) -> int:
+        action, self.state = self.model.predict(obs, state=self.state, deterministic=True)
+        return int(action)
+
+    def reset(self):
+        self.state = None
+
+
+def run_episodes(
+    agent, env, n: int, video: int = 0, out: Path | None = None, progress: bool = True
+) -> list[dict]:
+    """Run ``n`` fixed episodes in order and return their records."""
+    records, frames = [], []
+    for k in tqdm(range(n), desc="episodes", disable=not progress):
+        obs, info = env.reset(options={"episode_id": k})
+        if hasattr(agent, "reset"):
+            agent.reset()
+        done, shots = False, []
+        while not done:
+            if k < video:
+                shots.append(env.render())
+            obs, _, term, trunc, info = env.step(agent.act(obs, env))
+            done = term or trunc
+        records.append(
+            {
+                "success": bool(info["is_success"]),
+                "path_length": info["path_length"],
+                "shortest_path_length": info["shortest_path_length"],
+                "manipulation": info["manipulation"],
+                "affordance": info["affordance"],
+                "scene": info["scene"],
+                "episode_id": info["episode_id"],
+                "spl": info["spl"],
+            }
+        )
+        if shots:
+            frames.append(shots)
+    if frames and out is not None:
+        import imageio.v2 as imageio
+
+        for k, shots in enumerate(frames):
+            imageio.mimsave(out / f"episode_{k:03d}.gif", shots, duration=1 / 4)
+    return records
+
+
+def evaluate(
+    agent_name: str,
+    split: str = "test",
+    dataset=None,
+    episodes: int | None = None,
+    out: Path | None = None,
+    video: int = 0,
+    seed: int = 0,
+) -> dict:
+    env = gym.make(
+        "AffNav/AffordanceNav-v0",
+        dataset=dataset,
+        split=split,
+        render_mode="rgb_array" if video else None,
+    )
+    path = Path(agent_name)
+    agent = (
+        ModelAgent(path) if path.suffix == ".zip" or path.exists() else make_agent(agent_name, seed)
+    )
+    n = (
+        len(env.unwrapped.episodes)
+        if episodes is None
+        else min(episodes, len(env.unwrapped.episodes))
+    )
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    records = run_episodes(agent, env, n, video, out)
+    summary = summarize(records)
+    tables = format_tables({agent_name: summary})
+    if out is not None:
+        write_atomic(
+            out / "results.json",
+            json.dumps(
+                {"agent": agent_name, "split": split, "summary": summary, "episodes": records},
+                indent=1,
+            ),
+        )
+        write_atomic(out / "tables.md", tables + "\n")
+    env.close()
+    return {"summary": summary, "tables": tables, "records": records}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Evaluate an agent on the fixed episodes.")
+    ap.add_argument("--agent", required=True, help=f"{'|'.join(AGENTS)} or PATH/TO/model.zip")
+    ap.add_argument("--split", default="test", help="val or test")
+    ap.add_argument("--dataset", help="dataset folder (default: the user cache's small one)")
+    ap.add_argument("--episodes", type=int, help="first N episodes (default: all)")
+    ap.add_argument("--out", type=Path, help="folder for results.json, tables.md and videos")
+    ap.add_argument("--video", type=int, default=0, help="write N episode GIFs")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.split not in ("val", "test"):
+        sys.exit(f"error: unknown split {args.split!r}; valid: val, test")
+    try:
+        res = evaluate(
+            args.agent, args.split, args.dataset, args.episodes, args.out, args.video, args.seed
+        )
+    except (ValueError, DatasetError, FileNotFoundError) as e:
+        sys.exit(f"error: {e}")
+    print(res["tables"])
+    if args.out:
+        print(f"wrote {args.out / 'results.json'} and {args.out / 'tables.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,66 @@
+"""Tool-object detectors: one row per tool type, ``[confidence, x1, y1, x2, y2]`` normalised.
+
+:class:`GroundTruthDetector` reads the instance segmentation: per tool type it keeps the instance
+with the most pixels (the paper keeps the highest-confidence detection per class). An optional
+:class:`DetectorNoise` turns it into a realistic detector, for studies of detection errors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DetectorNoise:
+    """:param miss_rate: probability that a present tool is not reported.
+    :param box_jitter: std of the Gaussian added to box corners (image fractions).
+    :param false_positive_rate: probability per absent tool type of a spurious random box."""
+
+    miss_rate: float = 0.0
+    box_jitter: float = 0.0
+    false_positive_rate: float = 0.0
+
+    def apply(self, det: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        det = det.copy()
+        present = det[:, 0] > 0
+        miss = present & (rng.random(len(det)) < self.miss_rate)
+        det[miss] = 0
+        keep = present & ~miss
+        if self.box_jitter > 0 and keep.any():
+            det[keep, 1:] = np.clip(
+                det[keep, 1:] + rng.normal(0, self.box_jitter, (keep.sum(), 4)), 0, 1
+            )
+            det[keep, 0] = np.clip(1 - rng.random(keep.sum()) * 0.3, 0.05, 1)
+        fp = ~present & (rng.random(len(det)) < self.false_positive_rate)
+        if fp.any():
+            c = rng.random((fp.sum(), 2)) * 0.8
+            s = rng.random((fp.sum(), 2)) * 0.2 + 0.05
+            det[fp] = np.column_stack([rng.random(fp.sum()) * 0.5 + 0.05, c, np.minimum(c + s, 1)])
+        return det.astype(np.float32)
+
+
+class GroundTruthDetector:
+    """Detections from an instance-segmentation frame.
+
+    :param object_rows: for each object id of the scene, its tool-type row or -1.
+    """
+
+    def __init__(self, object_rows: np.ndarray, n_rows: int):
+        self.rows = np.asarray(object_rows, dtype=np.int64)
+        self.n_rows = n_rows
+
+    def __call__(self, instance: np.ndarray) -> np.ndarray:
+        h, w = instance.shape
+        out = np.zeros((self.n_rows, 5), dtype=np.float32)
+        best = np.zeros(self.n_rows, dtype=np.int64)
+        ids, counts = np.unique(instance[instance >= 0], return_counts=True)
+        for oid, n in zip(ids, counts):
+            row = self.rows[oid] if oid < len(self.rows) else -1
+            if row < 0 or n <= best[row]:
+                continue
+            ys, xs = np.nonzero(instance == oid)
+            best[row] = n
+            out[row] = (1.0, xs.min() / w, ys.min() / h, (xs.max() + 1) / w, (ys.max() + 1) / h)
+        return out
