@@ -115,21 +115,24 @@ def time_forward_backward(
     return float(np.median(times[2:]))
 
 
-def a2c_steps_per_second(policy_kwargs: dict[str, Any] | None, steps: int, seed: int = 0) -> float:
+def make_a2c(policy_kwargs: dict[str, Any] | None, seed: int = 0) -> A2C:
     env = DummyVecEnv([lambda i=i: FakeContractEnv(seed=i) for i in range(12)])
     model = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu")
     model.learn(600)  # warm-up: allocator, first-call overheads
+    return model
+
+
+def steps_per_second(model: A2C, steps: int) -> float:
     t0 = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
-    rate = steps / (time.perf_counter() - t0)
-    env.close()
-    return rate
+    return steps / (time.perf_counter() - t0)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--steps", type=int, default=6000, help="timed A2C env steps per model")
+    parser.add_argument("--steps", type=int, default=3000, help="timed A2C env steps per round")
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--widths", default="", help="extra GCN widths to time, e.g. 64,256")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -149,12 +152,25 @@ def main() -> None:
         ms = 1000 * time_forward_backward(space, graph, widths)
         print(f"  {name:14s} GCN {widths}: {ms:7.1f} ms")
 
-    print(f"\nA2C, 12 DummyVecEnv fake envs, {args.steps} timed env steps")
-    omg = a2c_steps_per_second(omg_policy_kwargs(graph, gcn_preset="cpu"), args.steps)
-    print(f"  OMGExtractor(cpu)       : {omg:7.0f} env steps/s")
-    base = a2c_steps_per_second(None, args.steps)
-    print(f"  CombinedExtractor (SB3) : {base:7.0f} env steps/s")
-    print(f"  ratio OMG / Combined    : {omg / base:7.2f}")
+    print(
+        f"\nA2C, 12 DummyVecEnv fake envs: {args.rounds} interleaved rounds of {args.steps} env "
+        "steps per model (median; CPU time on shared machines is noisy)"
+    )
+    models = {"OMGExtractor(cpu)": make_a2c(omg_policy_kwargs(graph, gcn_preset="cpu"))}
+    for w in filter(None, args.widths.split(",")):
+        kw = omg_policy_kwargs(graph, gcn_widths=(int(w), int(w), int(w) // 2))
+        models[f"OMGExtractor(width {w})"] = make_a2c(kw)
+    models["CombinedExtractor (SB3)"] = make_a2c(None)
+    rates: dict[str, list[float]] = {k: [] for k in models}
+    for _ in range(args.rounds):
+        for name, model in models.items():
+            rates[name].append(steps_per_second(model, args.steps))
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    for name, rate in med.items():
+        runs = ", ".join(f"{r:.0f}" for r in rates[name])
+        print(f"  {name:26s}: {rate:7.0f} env steps/s   (runs: {runs})")
+    omg, base = med["OMGExtractor(cpu)"], med["CombinedExtractor (SB3)"]
+    print(f"  ratio OMG(cpu) / Combined : {omg / base:7.2f}")
 
 
 if __name__ == "__main__":

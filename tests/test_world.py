@@ -21,8 +21,20 @@ def test_catalogue_sizes_and_required_types():
     assert len(type_names()) >= 60
     assert len(pickupable_type_names()) >= 45
     assert len(tool_type_names()) >= 20
-    for name in ("Book", "TeddyBear", "ScrubBrush", "PaperTowelRoll", "WineBottle", "Toaster",
-                 "StoveBurner", "Faucet", "Safe", "Pan", "Pot", "GarbageCan"):
+    for name in (
+        "Book",
+        "TeddyBear",
+        "ScrubBrush",
+        "PaperTowelRoll",
+        "WineBottle",
+        "Toaster",
+        "StoveBurner",
+        "Faucet",
+        "Safe",
+        "Pan",
+        "Pot",
+        "GarbageCan",
+    ):
         get_type(name)
     assert get_type("Pan").pickupable and get_type("Pan").is_tool
     assert get_type("Toaster").accepts == {"Bread", "BreadSliced"}
@@ -46,7 +58,9 @@ def test_floorplans_names_splits_and_sizes():
 
 def test_absence_is_part_of_the_task():
     kitchens = [{p.type for p in make_floorplan(n).placements} for n in floorplan_names("Kitchen")]
-    assert all({"CounterTop", "SinkBasin", "Faucet", "StoveBurner", "Fridge"} <= k for k in kitchens)
+    assert all(
+        {"CounterTop", "SinkBasin", "Faucet", "StoveBurner", "Fridge"} <= k for k in kitchens
+    )
     assert any("Toaster" not in k for k in kitchens) and any("Toaster" in k for k in kitchens)
     assert any(not {"Pan", "Pot"} & k for k in kitchens)
 
@@ -72,8 +86,12 @@ print(h.hexdigest())
 @pytest.mark.parametrize("number", [2, 405])
 def test_same_world_in_two_processes(number):
     code = _HASH_SNIPPET.format(n=number)
-    out = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-           .stdout.strip() for _ in range(2)]
+    out = [
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        for _ in range(2)
+    ]
     assert out[0] == out[1] and len(out[0]) == 64
 
 
@@ -86,8 +104,9 @@ def test_variant_places_10_to_30_objects_on_compatible_receptacles():
             assert s.objects[o.parent].kind.can_contain(o.type)
             family = {o.id, *s.ancestors(o.id), *s.children(o.id)}
             others = [q.body for q in small if q.id not in family]
-            assert not any(pb.getClosestPoints(o.body, b, -0.002, physicsClientId=s.client)
-                           for b in others)
+            assert not any(
+                pb.getClosestPoints(o.body, b, -0.002, physicsClientId=s.client) for b in others
+            )
 
 
 def test_render_shapes_and_segmentation():
@@ -109,15 +128,18 @@ def test_grid_is_connected_and_outside_furniture(grid_scene):
     s, g = grid_scene
     d = g.distances_to([0])
     assert (d >= 0).all()
-    col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=0.19, height=1.0,
-                                  physicsClientId=s.client)
+    col = pb.createCollisionShape(
+        pb.GEOM_CYLINDER, radius=0.19, height=1.0, physicsClientId=s.client
+    )
     probe = pb.createMultiBody(0, col, -1, [0, 0, -5], physicsClientId=s.client)
     bodies = [o.body for o in s.objects if o.position[2] < 1.4]
     for x, z in g.positions:
-        pb.resetBasePositionAndOrientation(probe, [x, z, 0.55], [0, 0, 0, 1],
-                                           physicsClientId=s.client)
-        assert not any(pb.getClosestPoints(probe, b, 0.0, physicsClientId=s.client)
-                       for b in bodies), (x, z)
+        pb.resetBasePositionAndOrientation(
+            probe, [x, z, 0.55], [0, 0, 0, 1], physicsClientId=s.client
+        )
+        assert not any(
+            pb.getClosestPoints(probe, b, 0.0, physicsClientId=s.client) for b in bodies
+        ), (x, z)
 
 
 def test_move_ahead_into_obstacle_stays_and_bfs_is_shortest(grid_scene):
@@ -203,9 +225,12 @@ def test_stove_heats_through_a_vessel_only():
     assert act.put(s, pot, here)
     assert act.toggle_on(s, burner, here)
     assert s.objects[egg].state.temperature == "Hot"
-    s = next(Scene(n, None) for n in floorplan_names("Kitchen")
-             if sum(p.type == "StoveBurner" for p in make_floorplan(n).placements)
-             > sum(p.type in ("Pan", "Pot") for p in make_floorplan(n).placements))
+    s = next(
+        Scene(n, None)
+        for n in floorplan_names("Kitchen")
+        if sum(p.type == "StoveBurner" for p in make_floorplan(n).placements)
+        > sum(p.type in ("Pan", "Pot") for p in make_floorplan(n).placements)
+    )
     bare = next(o.id for o in s.objects if o.type == "StoveBurner" and not s.children(o.id))
     act.give(s, "Bread")
     r = act.put(s, bare, _near(s, bare))
@@ -239,8 +264,10 @@ def test_failure_reasons_for_pickup_reach_and_slice():
     here = _near(s, f)
     assert act.pickup(s, f, here).reason == "Fridge cannot be picked up"
     assert act.put(s, f, here).reason == "hand is empty"
-    far = max(((float(x), float(z)) for x, z in NavGrid(s.floorplan).positions),
-              key=lambda p: s.distance_to(f, *p))
+    far = max(
+        ((float(x), float(z)) for x, z in NavGrid(s.floorplan).positions),
+        key=lambda p: s.distance_to(f, *p),
+    )
     assert "out of reach" in act.open_object(s, f, far).reason
     act.give(s, "Tomato")
     assert "already holding Tomato" in act.pickup(s, f, here).reason
@@ -248,7 +275,9 @@ def test_failure_reasons_for_pickup_reach_and_slice():
     chere = _near(s, ctr)
     tomato = s.held
     assert act.put(s, ctr, chere)
-    assert act.slice_object(s, tomato, chere).reason == "slicing needs a Knife or ButterKnife in hand"
+    assert (
+        act.slice_object(s, tomato, chere).reason == "slicing needs a Knife or ButterKnife in hand"
+    )
     act.give(s, "Knife")
     assert act.slice_object(s, tomato, chere)
     assert s.objects[tomato].type == "TomatoSliced"

@@ -21,6 +21,12 @@ def grid_for(floorplan: str) -> NavGrid:
     return _GRIDS[floorplan]
 
 
+def has_start(scene: dict, affordance: str) -> bool:
+    """Whether some reachable position is not a target place (so an episode can start)."""
+    ks = scene["targets"].get(affordance, [])
+    return 0 < len(ks) < len(scene["positions"])
+
+
 def sample_episode(
     scene: dict, affordance: str, rng: np.random.Generator, episode_id: int = -1
 ) -> dict:
@@ -37,7 +43,8 @@ def sample_episode(
     start = grid.state_id(pos, rot, 0)
     dist = grid.distances_from(start)
     per_target = [int(dist[grid.states_at([t])].min()) for t in targets]
-    nearest = targets[int(np.argmin(per_target))]
+    best = min(per_target)
+    nearest = [t for t, d in zip(targets, per_target) if d == best]  # E*: ties all count
     x, z = grid.positions[pos]
     manipulation, target = scene["affordance_pairs"][affordance]
     return {
@@ -50,8 +57,8 @@ def sample_episode(
         "start": [float(x), float(z), rot, 0],
         "start_position": pos,
         "target_places": targets,
-        "nearest_target": int(nearest),
-        "shortest_path_length": int(min(per_target)) + 1,
+        "nearest_targets": nearest,
+        "shortest_path_length": int(best) + 1,
     }
 
 
@@ -59,7 +66,7 @@ def fixed_episodes(scenes: list[dict], affordances: list[str], n: int, seed: int
     """The fixed val or test set: ``n`` episodes spread evenly over the affordances that these
     scenes afford, object arrangements varied through the scenes' variants."""
     rng = np.random.default_rng(seed)
-    offering = {a: [s for s in scenes if s["targets"].get(a)] for a in affordances}
+    offering = {a: [s for s in scenes if has_start(s, a)] for a in affordances}
     usable = [a for a in affordances if offering[a]]
     out: list[dict] = []
     if not usable:

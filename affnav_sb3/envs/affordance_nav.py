@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from affnav_sb3.benchmark import store
-from affnav_sb3.benchmark.episodes import grid_for, sample_episode
+from affnav_sb3.benchmark.episodes import grid_for, has_start, sample_episode
 from affnav_sb3.envs.frames import CacheBackend, LiveBackend, View
 from affnav_sb3.metrics import spl
 from affnav_sb3.perception.detector import DetectorNoise, GroundTruthDetector
@@ -138,7 +138,12 @@ class AffordanceNavEnv(gym.Env):
             raise ValueError(f"dataset {root} has no {split} scenes; {store.rebuild_hint(root)}")
         aff_set = set(self.data.affordances)
         self._train_choices = {
-            n: [a for a in self.data.scenes[n]["targets"] if a in aff_set] for n in names
+            n: [
+                a
+                for a in self.data.scenes[n]["targets"]
+                if a in aff_set and has_start(self.data.scenes[n], a)
+            ]
+            for n in names
         }
         self.episodes = [e for e in self.data.episodes.get(split, []) if e["scene"] in names]
         self._cursor = 0
@@ -211,16 +216,19 @@ class AffordanceNavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
+        if seed is not None:  # a seeded reset restarts the walk through the fixed episodes
+            self._cursor = 0
         if self.split == "train":
-            name = self.scene_names[int(self.np_random.integers(len(self.scene_names)))]
-            if "affordance" in options:
-                aff = options["affordance"]
-                if aff not in self._train_choices[name]:
-                    from affnav_sb3.benchmark.affordances import parse_affordance
-
-                    parse_affordance(aff, [])  # raises with the valid choices
-            choices = self._train_choices[name]
-            aff = options.get("affordance") or choices[int(self.np_random.integers(len(choices)))]
+            names = self.scene_names
+            aff = options.get("affordance")
+            if aff is not None:
+                names = [n for n in names if aff in self._train_choices[n]]
+                if not names:
+                    self._unknown_affordance(aff)
+            name = names[int(self.np_random.integers(len(names)))]
+            if aff is None:
+                choices = self._train_choices[name]
+                aff = choices[int(self.np_random.integers(len(choices)))]
             self.episode = sample_episode(self.data.scenes[name], aff, self.np_random)
         else:
             if not self.episodes:
@@ -272,7 +280,7 @@ class AffordanceNavEnv(gym.Env):
             pos = self.grid.decode(self.state)[0]
             if pos in self.targets:
                 success = True
-                reward = REWARD_NEAREST if pos == self.episode["nearest_target"] else REWARD_OTHER
+                reward = REWARD_NEAREST if pos in self.episode["nearest_targets"] else REWARD_OTHER
         else:
             self.state = int(self.grid.transitions[self.state, a])
             self.trajectory.append(self.grid.decode(self.state)[0])
@@ -283,6 +291,17 @@ class AffordanceNavEnv(gym.Env):
         if terminated or truncated:
             info["is_success"] = success
         return self._observe(), reward, terminated, truncated, info
+
+    def _unknown_affordance(self, text: str):
+        import difflib
+
+        close = difflib.get_close_matches(text, self.data.affordances, n=5, cutoff=0.6)
+        hint = f" Close matches: {', '.join(close)}." if close else ""
+        raise ValueError(
+            f"No {self.split} scene affords {text!r}.{hint} Valid affordances: "
+            f"{', '.join(self.data.affordances[:8])}, ... "
+            f"({len(self.data.affordances)} in all)"
+        )
 
     def oracle_action(self) -> int:
         """The next action of a shortest path to the nearest target place (then Done)."""

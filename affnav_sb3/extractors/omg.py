@@ -44,6 +44,7 @@ weights and BatchNorm statistics never change. :func:`omg_policy_kwargs` still d
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -103,6 +104,66 @@ class FrozenModule(nn.Module):
     def forward(self, *args: Any, **kwargs: Any) -> Any:
         with th.no_grad():
             return self.module(*args, **kwargs)
+
+
+class FrozenOutputCache:
+    """An exact memo of a frozen image model's outputs, keyed by the image's bytes.
+
+    On-policy training evaluates every observation at least twice: once while collecting the
+    rollout and again in the update (and SB3's bootstrap value of the last observation is the
+    first observation of the next rollout). The classifier is frozen and deterministic, so its
+    outputs for an image already seen are looked up instead of recomputed. The key is the whole
+    quantised frame, so a hit is exact, never an approximation. Least-recently-used entries are
+    evicted beyond ``capacity``; CPU tensors only (on an accelerator the host copy of every
+    frame would cost more than it saves).
+
+    :param capacity: most frames kept; about 22 kB each for a 64x64 frame and the CPU classifier.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = int(capacity)
+        self._store: OrderedDict[bytes, tuple[th.Tensor, ...]] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._store)
+
+    def clear(self) -> None:
+        self._store.clear()
+
+    def __call__(
+        self, images: th.Tensor, compute: Callable[[th.Tensor], Sequence[th.Tensor]]
+    ) -> list[th.Tensor]:
+        """``compute(images)`` (per-sample outputs along dim 0), reusing cached rows.
+
+        :param images: ``(B, C, H, W)`` floats that are uint8 frames divided by 255.
+        """
+        if self.capacity <= 0 or images.device.type != "cpu":
+            return list(compute(images))
+        # Quantising back to uint8 is exact for frames that were uint8 / 255.
+        frames = (images * 255.0).round_().clamp_(0, 255).to(th.uint8).flatten(1).numpy()
+        keys = [row.tobytes() for row in frames]
+        found = [self._store.get(k) for k in keys]
+        missing = [i for i, f in enumerate(found) if f is None]
+        self.hits += len(keys) - len(missing)
+        self.misses += len(missing)
+        if len(missing) == len(keys):
+            outputs = list(compute(images))
+            rows = [tuple(o[i] for o in outputs) for i in range(len(keys))]
+        else:
+            if missing:
+                new = compute(images[missing])
+                for j, i in enumerate(missing):
+                    found[i] = tuple(o[j] for o in new)
+            rows = found  # type: ignore[assignment]
+            outputs = [th.stack([r[n] for r in rows]) for n in range(len(rows[0]))]  # type: ignore[index]
+        for k, r in zip(keys, rows, strict=True):
+            self._store[k] = r  # type: ignore[assignment]
+            self._store.move_to_end(k)
+        while len(self._store) > self.capacity:
+            self._store.popitem(last=False)
+        return outputs
 
 
 def roi_average_pool(feature_map: th.Tensor, boxes: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -247,6 +308,11 @@ class OMGExtractor(BaseFeaturesExtractor):
     :param phrase_vectors: optional ``(n_manipulations, n_targets, d)`` table of whole-phrase
         vectors ("heat bread") for the semantic branch; by default the branch reads the
         manipulation's and the target's node word vectors, concatenated.
+    :param classifier_width: width of the untrained classifier used when no checkpoint is given.
+    :param classifier_seed: its seed.
+    :param classifier_cache_size: frames whose frozen-classifier outputs are memoised (see
+        :class:`FrozenOutputCache`); 0 turns the cache off. The default covers a rollout of
+        12 envs x 128 steps (PPO); about 45 MB when full with 64x64 frames.
     """
 
     def __init__(
@@ -270,6 +336,7 @@ class OMGExtractor(BaseFeaturesExtractor):
         phrase_vectors: np.ndarray | Sequence[Any] | None = None,
         classifier_width: float = CPU_WIDTH,
         classifier_seed: int = 0,
+        classifier_cache_size: int = 2048,
     ) -> None:
         super().__init__(observation_space, features_dim=1)  # the real size is set below
         _check_space(observation_space, rgb_key, affordance_key, detections_key)
@@ -291,6 +358,9 @@ class OMGExtractor(BaseFeaturesExtractor):
         self.use_graph, self.use_affordance = bool(use_graph), bool(use_affordance)
         self.uses_gcn = self.use_graph or self.use_affordance
         self.rgb_branch = rgb_branch
+        if not 1 <= int(appearance_stage) <= 4:
+            raise ValueError(f"appearance_stage must be 1-4, got {appearance_stage}")
+        self.appearance_stage = int(appearance_stage)
         self.n_manipulations, self.n_tools, self.n_targets = (
             g.n_manipulations,
             g.n_tools,
@@ -329,17 +399,15 @@ class OMGExtractor(BaseFeaturesExtractor):
                     f"graph has {g.n_manipulations} manipulations but the classifier has "
                     f"{classifier.n_manipulations} outputs"
                 )
-            # Frozen forever, so fold BatchNorm into the convs (same function, half the layers)
-            # and use channels-last convs: together about 2x faster on CPU.
-            classifier.backbone.fold_batchnorm()
-            classifier.to(memory_format=th.channels_last)  # type: ignore[call-overload]
-            self.classifier = FrozenModule(classifier)
+            # Frozen forever: fold BatchNorm into the convs and use channels-last convs.
+            self.classifier = FrozenModule(classifier.for_inference())
             with th.no_grad():
                 maps, _, _ = classifier.forward_maps(th.zeros(1, *image_shape))
+        self.classifier_cache = FrozenOutputCache(classifier_cache_size)
 
         # --- RGB branch ------------------------------------------------------------------
         if rgb_branch == "frozen":
-            self.rgb: nn.Module = ConvMapHead(maps[-1].shape[1:], rgb_dim)
+            self.rgb: nn.Module = ConvMapHead(tuple(maps[-1].shape[1:]), rgb_dim)
         else:
             self.rgb = NatureCNN(image_shape, rgb_dim)
 
@@ -347,7 +415,6 @@ class OMGExtractor(BaseFeaturesExtractor):
         if self.uses_gcn:
             assert self.classifier is not None
             cls = self.classifier.module
-            self.appearance_stage = int(appearance_stage)
             self.appearance = nn.Linear(cls.map_channels(appearance_stage), appearance_dim)
             self.manip_visual_dim = cls.feature_dim
             self.tool_visual_dim = DETECTION_WIDTH + appearance_dim
@@ -391,13 +458,24 @@ class OMGExtractor(BaseFeaturesExtractor):
         return load_classifier(path)
 
     # ------------------------------------------------------------------------------ parts
-    def classify(self, rgb: th.Tensor) -> tuple[list[th.Tensor], th.Tensor, th.Tensor]:
-        """Frozen classifier pass: ``(stage maps, A_hat, logits)``, no gradient."""
+    def classify(self, rgb: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """Frozen classifier pass, no gradient, memoised by :class:`FrozenOutputCache`.
+
+        :return: ``(appearance map (B, C, h, w) of stage appearance_stage, last-stage map,
+            A_hat (B, feature_dim), logits (B, n_manipulations))``.
+        """
         assert self.classifier is not None
-        with th.no_grad():
-            return self.classifier.module.forward_maps(
-                rgb.contiguous(memory_format=th.channels_last)
-            )
+        classifier = self.classifier.module
+        stage = self.appearance_stage
+
+        def compute(x: th.Tensor) -> tuple[th.Tensor, ...]:
+            with th.no_grad():
+                maps, a_hat, logits = classifier.forward_maps(x)
+            # Contiguous NCHW, so cached and fresh rows give bit-identical downstream results.
+            return maps[stage - 1].contiguous(), maps[-1].contiguous(), a_hat, logits
+
+        fmap, last, a_hat, logits = self.classifier_cache(rgb, compute)
+        return fmap, last, a_hat, logits
 
     def tool_features(self, feature_map: th.Tensor, detections: th.Tensor) -> th.Tensor:
         """Tool-node visual features ``(B, T, 5 + appearance_dim)``: detection || projected
@@ -410,9 +488,9 @@ class OMGExtractor(BaseFeaturesExtractor):
         """The zero-padded per-sample visual node features ``X_vis`` ``(B, |V|, visual_dim)``, in
         graph order; the full ``H^0`` is ``[X_vis || node word vectors]``. :meth:`fuse` never
         builds this tensor (see :meth:`gcn_output`); it is the reference definition."""
-        maps, a_hat, logits = self.classify(rgb)
+        fmap, _, a_hat, logits = self.classify(rgb)
         manip = th.sigmoid(logits)[:, :, None] * a_hat[:, None, :]  # A_hat * P_i
-        tool = self.tool_features(maps[self.appearance_stage - 1], detections)
+        tool = self.tool_features(fmap, detections)
         pad = self.visual_dim
         target = manip.new_zeros((manip.shape[0], self.n_targets, pad))
         return th.cat(
@@ -472,15 +550,10 @@ class OMGExtractor(BaseFeaturesExtractor):
             )
         parts = [self.semantic(phrase)]
         if self.classifier is not None:
-            maps, a_hat, logits = self.classify(rgb)
-        if self.rgb_branch == "frozen":
-            parts.insert(0, self.rgb(maps[-1]))
-        else:
-            parts.insert(0, self.rgb(rgb))
+            fmap, last, a_hat, logits = self.classify(rgb)
+        parts.insert(0, self.rgb(last if self.rgb_branch == "frozen" else rgb))
         if self.uses_gcn:
-            h = self.gcn_output(
-                a_hat, logits, maps[self.appearance_stage - 1], obs[self.detections_key]
-            )
+            h = self.gcn_output(a_hat, logits, fmap, obs[self.detections_key])
             if self.readout is not None:
                 parts.append(self.readout(h).squeeze(-1))  # graph embedding (B, |V|)
             if self.use_affordance:

@@ -71,6 +71,7 @@ class ManipulationClassifier(nn.Module):
         self.fc = nn.Linear(self.backbone.out_features, n_manipulations)
         self.register_buffer("mean", th.full((3,), 0.5))
         self.register_buffer("std", th.full((3,), 0.25))
+        self.channels_last = False
 
     @property
     def feature_dim(self) -> int:
@@ -84,7 +85,20 @@ class ManipulationClassifier(nn.Module):
     def _normalise(self, x: th.Tensor) -> th.Tensor:
         if x.dtype == th.uint8:
             x = x.float() / 255.0
-        return (x - self.mean[:, None, None]) / self.std[:, None, None]
+        # Normalise in the input's (contiguous) layout, then switch: broadcasting over a
+        # channels-last tensor is several times slower.
+        x = (x - self.mean[:, None, None]) / self.std[:, None, None]
+        return x.contiguous(memory_format=th.channels_last) if self.channels_last else x
+
+    def for_inference(self) -> ManipulationClassifier:
+        """Make this (frozen) model fast on CPU, in place: BatchNorm folded into the convs and
+        channels-last convolutions. Same function, about 2x faster for small batches; it can
+        no longer be trained or loaded from a checkpoint's unfolded ``state_dict``."""
+        self.eval()
+        self.backbone.fold_batchnorm()
+        self.to(memory_format=th.channels_last)  # type: ignore[call-overload]
+        self.channels_last = True
+        return self
 
     def forward(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """:return: ``(features A_hat (B, feature_dim), logits (B, n_manipulations))``."""
@@ -340,7 +354,7 @@ def train_classifier(
             loss.backward()
             opt.step()
             sched.step()
-            loss_sum += float(loss) * len(idx)
+            loss_sum += loss.item() * len(idx)
             seen += len(idx)
             bar.update(1)
             bar.set_postfix(

@@ -1,0 +1,150 @@
+"""Algorithm 1 and the dataset: determinism, resume, validity, negative and positive cases."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+from affnav_sb3.benchmark import store
+from affnav_sb3.benchmark.affordances import Affordance, candidate_affordances, parse_affordance
+from affnav_sb3.benchmark.mining import SceneMiner
+from affnav_sb3.collect import collect, preset_scenes
+from affnav_sb3.planning import Planner
+from affnav_sb3.world.floorplans import floorplan_names
+from affnav_sb3.world.scene import Scene
+
+
+def _records(root):
+    m = store.load_manifest(root)
+    return [store.read_json(root, f"scenes/{n}/scene.json") for n in m["scenes"]]
+
+
+def test_affordance_list_counts(tiny_dataset):
+    affs = store.read_json(tiny_dataset, "affordances.json")
+    assert len(affs["affordances"]) >= 150
+    assert all(n >= 12 for n in affs["per_manipulation"].values())
+    assert set(affs["per_manipulation"]) == {"Heat", "Cool", "Wash", "Put", "Store"}
+
+
+def test_unknown_affordance_names_close_matches():
+    with pytest.raises(ValueError, match="heat bread"):
+        parse_affordance("heat bred")
+    assert parse_affordance("Heat  Bread") == Affordance("Heat", "Bread")
+    assert len(candidate_affordances()) >= 150
+
+
+def test_interrupted_build_resumes_to_identical_dataset(tiny_dataset, tmp_path):
+    out = tmp_path / "tiny"
+    code = f"from affnav_sb3.collect import collect; collect('tiny', {str(out)!r}, quiet=True)"
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / "scenes").glob("*/DONE"))) < 3:
+        time.sleep(0.2)
+    proc.kill()
+    proc.wait()
+    assert not (out / "manifest.json").exists()
+    # Leave a half-written scene behind, as a crash would.
+    broken = out / "scenes" / "FloorPlan401_0"
+    broken.mkdir(parents=True, exist_ok=True)
+    (broken / "scene.json").write_text('{"trunc')
+    collect("tiny", out, workers=1, resume=True, quiet=True)
+    assert (out / "manifest.json").read_bytes() == (tiny_dataset / "manifest.json").read_bytes()
+
+
+def test_not_empty_without_resume(tiny_dataset):
+    with pytest.raises(SystemExit, match="--resume"):
+        collect("tiny", tiny_dataset, quiet=True)
+
+
+def test_unknown_preset():
+    with pytest.raises(ValueError, match="tiny, small, full"):
+        preset_scenes("huge")
+
+
+def test_corrupt_scene_file_is_reported_by_name(tiny_dataset, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("frames"))
+    scene = next((copy / "scenes").iterdir()) / "scene.json"
+    scene.write_bytes(scene.read_bytes()[:-20])
+    with pytest.raises(store.DatasetError, match=f"{scene.parent.name}.*affnav_sb3.collect"):
+        store.load_manifest(copy)
+    (copy / "manifest.json").write_text("{not json")
+    with pytest.raises(store.DatasetError, match="corrupt"):
+        store.load_manifest(copy)
+    with pytest.raises(store.DatasetError, match="manifest.json missing"):
+        store.load_manifest(tmp_path / "nowhere")
+
+
+def test_mined_places_reexecute(tiny_dataset):
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    planner = Planner()
+    for rec in _records(tiny_dataset)[::3]:
+        scene = Scene(rec["floorplan"], rec["variant"])
+        miner = SceneMiner(scene, planner)
+        miner.visible = [scene.visible_objects(x, z, static=True) for x, z in rec["positions"]]
+        by_phrase = {a.phrase: a for a in miner.affordances}
+        for phrase in rng.choice(sorted(rec["targets"]), size=4, replace=False):
+            k = int(rng.choice(rec["targets"][phrase]))
+            tools = sorted(i for i in miner.visible[k] if scene.objects[i].kind.is_tool)
+            from affnav_sb3.benchmark.mining import tool_facts
+
+            miner._exec_cache.clear()
+            ok, _ = miner._afford(
+                by_phrase[phrase],
+                tools,
+                [tool_facts(scene, i) for i in tools],
+                tuple(rec["positions"][k]),
+            )
+            assert ok, (rec["scene"], phrase, k)
+        scene.close()
+
+
+def _types_at(rec, k):
+    return {rec["objects_by_id"][i] for i in rec["visible"][k]}
+
+
+def _index(rec):
+    rec["objects_by_id"] = {o["id"]: o["type"] for o in rec["objects"]}
+    return rec
+
+
+def test_toaster_fridge_and_sink_places_afford(tiny_dataset):
+    kitchens = [_index(r) for r in _records(tiny_dataset) if r["room_type"] == "Kitchen"]
+    checked = {"heat bread": 0, "cool apple": 0, "wash mug": 0}
+    for rec in kitchens:
+        for k in range(len(rec["positions"])):
+            seen = _types_at(rec, k)
+            if "Toaster" in seen:
+                checked["heat bread"] += 1
+                assert k in rec["targets"]["heat bread"], (rec["scene"], k)
+            if "Fridge" in seen:
+                checked["cool apple"] += 1
+                assert k in rec["targets"]["cool apple"], (rec["scene"], k)
+            if {"SinkBasin", "Faucet"} <= seen:
+                checked["wash mug"] += 1
+                assert k in rec["targets"]["wash mug"], (rec["scene"], k)
+    assert all(checked.values()), checked
+
+
+def test_stove_without_pan_does_not_afford_heat_bread():
+    """Places that see a StoveBurner but no Pan, Pot, Toaster or Microwave are never targets."""
+    found = 0
+    for name in floorplan_names("Kitchen"):
+        scene = Scene(name, 0)
+        miner = SceneMiner(scene, Planner(), affordances=[Affordance("Heat", "Bread")])
+        targets = miner.mine().get(Affordance("Heat", "Bread"), [])
+        for k, seen in enumerate(miner.visible):
+            types = {scene.objects[i].type for i in seen}
+            if "StoveBurner" in types and not types & {"Pan", "Pot", "Toaster", "Microwave"}:
+                found += 1
+                assert k not in targets
+        scene.close()
+        if found:
+            break
+    assert found > 0

@@ -1,0 +1,165 @@
+"""The Gymnasium env: every registered id, determinism, backends, oracle invariant, fuzzing."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import affnav_sb3
+from affnav_sb3.agents import make_agent
+from affnav_sb3.benchmark.store import DatasetError
+from affnav_sb3.evaluate import run_episodes
+from affnav_sb3.metrics import summarize
+
+
+@pytest.mark.parametrize("env_id", list(affnav_sb3.ENV_IDS))
+def test_check_env_every_registered_id(env_id, tiny_dataset):
+    env = gym.make(env_id, dataset=tiny_dataset, split="val")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env.unwrapped, skip_render_check=True)
+        # The one SB3 advice we decline on purpose: detections stay (n_tools, 5), one row per
+        # tool type, as the issue and DESIGN.md define them; extractors read them row-wise.
+        warnings.filterwarnings(
+            "ignore", message="Your observation detections has an unconventional shape"
+        )
+        sb3_check_env(env.unwrapped, warn=True)
+    env.close()
+
+
+def test_prefixed_id_and_spaces(tiny_dataset):
+    env = gym.make("affnav_sb3:AffNav/AffordanceNav-v0", dataset=tiny_dataset)
+    obs, info = env.reset(seed=0)
+    assert obs["rgb"].shape == (3, 64, 64) and obs["rgb"].dtype == np.uint8
+    assert obs["detections"].shape == (len(env.unwrapped.data.tools), 5)
+    assert env.action_space.n == 6
+    assert {
+        "spl",
+        "path_length",
+        "shortest_path_length",
+        "affordance",
+        "manipulation",
+        "scene",
+        "episode_id",
+    } <= set(info)
+
+
+def _rollout(env, seed, n=150):
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs["rgb"].sum()]
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        out.append((int(obs["rgb"].sum()), r, term, trunc, info["scene"]))
+        if term or trunc:
+            obs, _ = env.reset()
+    return out
+
+
+def test_same_seed_same_rollout_and_pickle(tiny_dataset):
+    a = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
+    b = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
+    assert _rollout(a, 3) == _rollout(b, 3)
+    assert _rollout(a, 3) != _rollout(a, 4)
+    c = pickle.loads(pickle.dumps(a.unwrapped))
+    assert c.observation_space == a.observation_space
+
+
+def test_cache_and_live_backends_are_pixel_identical(tiny_dataset):
+    cache = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="test").unwrapped
+    live = gym.make("AffNav/AffordanceNavLive-v0", dataset=tiny_dataset, split="test").unwrapped
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        cache.reset(options={"episode_id": k})
+        live.reset(options={"episode_id": k})
+        for s in rng.choice(cache.grid.n_states, 5, replace=False):
+            v1, v2 = cache.backend.view(cache.scene, int(s)), live.backend.view(live.scene, int(s))
+            assert np.array_equal(v1.rgb, v2.rgb) and np.array_equal(v1.instance, v2.instance)
+            assert np.array_equal(v1.detections, cache._detector(cache.scene)(v2.instance))
+
+
+@pytest.mark.parametrize("split", ["val", "test"])
+def test_oracle_is_perfect(tiny_dataset, split):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split=split)
+    n = len(env.unwrapped.episodes)
+    s = summarize(run_episodes(make_agent("oracle"), env, n, progress=False))
+    assert n > 0 and s["all"]["sr"] == 1.0 and s["all"]["spl"] == 1.0
+
+
+def test_reward_and_termination(tiny_dataset):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val")
+    env.reset(options={"episode_id": 0})
+    oracle, total, done = make_agent("oracle"), 0.0, False
+    while not done:
+        _, r, term, trunc, info = env.step(oracle.act(None, env))
+        total += r
+        done = term or trunc
+    assert info["is_success"] and r == 5.0
+    assert total == pytest.approx(5.0 - 0.01 * (info["path_length"] - 1))
+    env.reset(options={"episode_id": 0})  # Done at the start is never a target place
+    _, r, term, _, info = env.step(5)
+    assert term and not info["is_success"] and r == -0.01
+
+
+def test_truncation_is_configurable(tiny_dataset):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, max_steps=7)
+    env.reset(seed=0)
+    for k in range(7):
+        _, _, term, trunc, info = env.step(1)  # rotating never ends an episode
+    assert trunc and not term and info["is_success"] is False
+
+
+def test_fuzz_random_actions_stay_reachable(tiny_dataset):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset).unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(100_000):
+        _, _, term, trunc, info = env.step(int(rng.integers(6)))
+        pos = env.grid.decode(env.state)[0]
+        assert 0 <= pos < env.grid.n_positions
+        if term or trunc:
+            assert 0.0 <= info["spl"] <= 1.0
+            env.reset()
+
+
+def test_render_side_by_side(tiny_dataset):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.ndim == 3 and img.shape[2] == 3 and img.shape[1] > img.shape[0]
+
+
+def test_detector_noise_and_extra_keys(tiny_dataset):
+    env = gym.make(
+        "AffNav/AffordanceNavLive-v0",
+        dataset=tiny_dataset,
+        extra_keys=("depth", "segmentation"),
+        detector_noise={"miss_rate": 1.0},
+    )
+    obs, _ = env.reset(seed=0)
+    assert obs["depth"].shape == (64, 64) and obs["segmentation"].shape == (64, 64)
+    assert not obs["detections"].any()
+
+
+def test_bad_input_messages(tiny_dataset, tmp_path):
+    with pytest.raises(ValueError, match="train, val, test"):
+        gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="dev")
+    with pytest.raises(ValueError, match="valid"):
+        gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, scenes=["FloorPlan999_0"])
+    with pytest.raises(DatasetError, match="affnav_sb3.collect"):
+        gym.make("AffNav/AffordanceNav-v0", dataset=tmp_path / "missing")
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="0-5"):
+        env.unwrapped.step(7)
+    with pytest.raises(ValueError, match="episode_id"):
+        env.reset(options={"episode_id": 10_000})
+    train = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
+    with pytest.raises(ValueError, match="heat bread"):
+        train.reset(options={"affordance": "heat bred"})

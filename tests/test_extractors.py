@@ -1,0 +1,448 @@
+"""OMGExtractor, the frozen manipulation classifier, and their life inside SB3."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import A2C
+from stable_baselines3.common.preprocessing import preprocess_obs
+
+from affnav_sb3.extractors import ABLATIONS, OMGExtractor, omg_policy_kwargs
+from affnav_sb3.extractors.omg import FrozenModule, roi_average_pool
+from affnav_sb3.graph import MANIPULATIONS, OMGraph, hashed_word_vectors
+from affnav_sb3.perception.manipulation import (
+    ManipulationClassifier,
+    average_precision,
+    load_classifier,
+    mean_average_precision,
+    random_classifier,
+    save_classifier,
+    train_classifier,
+)
+from affnav_sb3.perception.resnet import ResNet18
+
+REPO = Path(__file__).resolve().parents[1]
+N_TOOLS, N_TARGETS, SIZE = 4, 3, 64
+SMALL = dict(gcn_widths=(16, 16, 8), appearance_dim=8, semantic_dim=32, rgb_dim=32, hidden_dim=32)
+
+
+def make_graph(n_tools: int = N_TOOLS, n_targets: int = N_TARGETS) -> OMGraph:
+    manip = list(MANIPULATIONS)
+    tools = ["Microwave", "Fridge", "SinkBasin", "Cabinet"][:n_tools] + [
+        f"Tool{i}" for i in range(max(0, n_tools - 4))
+    ]
+    targets = [f"Target{i}" for i in range(n_targets)]
+    rng = np.random.default_rng(0)
+    return OMGraph.from_counts(
+        manip,
+        tools,
+        targets,
+        cooccurrence_counts=rng.integers(0, 3, (5, n_tools)),
+        manipulation_totals=[3] * 5,
+        interaction=rng.random((n_targets, n_tools)) < 0.5,
+        node_vectors=hashed_word_vectors(manip + tools + targets, 12),
+    )
+
+
+def contract_space(
+    n_manip: int = 5, n_tools: int = N_TOOLS, n_targets: int = N_TARGETS
+) -> spaces.Dict:
+    return spaces.Dict(
+        rgb=spaces.Box(0, 255, (3, SIZE, SIZE), np.uint8),
+        affordance=spaces.MultiDiscrete([n_manip, n_targets]),
+        detections=spaces.Box(0.0, 1.0, (n_tools, 5), np.float32),
+    )
+
+
+class ContractEnv(gym.Env):
+    """A tiny env with the AffNav observation contract: reward for Done when tool 0 is seen."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self) -> None:
+        self.observation_space = contract_space()
+        self.action_space = spaces.Discrete(6)
+        self._t = 0
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        det = np.zeros((N_TOOLS, 5), np.float32)
+        if self.np_random.random() < 0.5:
+            x1, y1 = self.np_random.uniform(0, 0.5, 2)
+            det[0] = (self.np_random.uniform(0.5, 1), x1, y1, x1 + 0.4, y1 + 0.3)
+        rgb = self.np_random.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8)
+        aff = np.array([self.np_random.integers(5), self.np_random.integers(N_TARGETS)])
+        return {"rgb": rgb, "affordance": aff, "detections": det}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        self._t = 0
+        self._last = self._obs()
+        return self._last, {}
+
+    def step(self, action: int) -> tuple[Any, float, bool, bool, dict]:
+        self._t += 1
+        done = int(action) == 5
+        reward = (5.0 if self._last["detections"][0, 0] > 0 else -1.0) if done else -0.01
+        self._last = self._obs()
+        return self._last, reward, done, self._t >= 20, {}
+
+
+def batch(space: spaces.Dict, n: int, seed: int = 0) -> dict[str, th.Tensor]:
+    """n preprocessed observations (what an extractor receives), with real detections."""
+    space.seed(seed)
+    raw = [space.sample() for _ in range(n)]
+    rng = np.random.default_rng(seed)
+    for o in raw:
+        det = np.zeros_like(o["detections"])
+        seen = rng.random(len(det)) < 0.6
+        xy = np.sort(rng.random((len(det), 2, 2)), axis=1)
+        det[:, 0] = rng.uniform(0.3, 1.0, len(det))
+        det[:, 1], det[:, 3], det[:, 2], det[:, 4] = (
+            xy[:, 0, 0],
+            xy[:, 1, 0],
+            xy[:, 0, 1],
+            xy[:, 1, 1],
+        )
+        o["detections"] = det * seen[:, None]
+    obs = {k: th.as_tensor(np.stack([o[k] for o in raw])) for k in space.spaces}
+    return preprocess_obs(obs, space)  # type: ignore[return-value]
+
+
+@pytest.fixture(scope="module")
+def graph() -> OMGraph:
+    return make_graph()
+
+
+@pytest.fixture(scope="module")
+def space() -> spaces.Dict:
+    return contract_space()
+
+
+# --------------------------------------------------------------------------- RoI pooling
+def test_roi_average_pool_is_the_exact_box_mean() -> None:
+    fmap = th.arange(16, dtype=th.float32).reshape(1, 1, 4, 4)  # value = 4*row + col
+    boxes = th.tensor(
+        [
+            [
+                [0.0, 0.0, 0.5, 0.5],  # top-left 2x2 cells: 0, 1, 4, 5
+                [0.0, 0.0, 1.0, 1.0],  # everything
+                [0.1, 0.1, 0.15, 0.15],  # inside cell (0, 0) only
+                [0.0, 0.0, 0.375, 0.25],  # 1.5 cells wide, 1 tall: (0 + 0.5 * 1) / 1.5
+                [0.3, 0.3, 0.3, 0.6],
+            ]
+        ]
+    )  # zero width -> empty
+    pooled, valid = roi_average_pool(fmap, boxes)
+    th.testing.assert_close(pooled[0, :, 0], th.tensor([2.5, 7.5, 0.0, 1 / 3, 0.0]))
+    assert valid.tolist() == [[True, True, True, True, False]]
+
+
+def test_tool_nodes_are_zero_when_not_detected(graph: OMGraph, space: spaces.Dict) -> None:
+    ext = OMGExtractor(space, graph, **SMALL)
+    obs = batch(space, 3)
+    obs["detections"][:, 1:] = 0.0
+    obs["detections"][:, 0] = th.tensor([0.9, 0.1, 0.2, 0.6, 0.7])
+    x = ext.node_features(obs["rgb"], obs["detections"])
+    tools, targets = x[:, graph.tool_slice], x[:, graph.target_slice]
+    assert th.all(tools[:, 1:] == 0)
+    assert th.all(tools[:, 0].abs().sum(-1) > 0)
+    assert th.all(targets == 0)  # targets are never detected (§3.1 (2))
+
+
+# ----------------------------------------------------------------------------- extractor
+def test_features_dim_matches_forward_and_ablations_change_it(
+    graph: OMGraph, space: spaces.Dict
+) -> None:
+    obs = batch(space, 2)
+    dims = {}
+    for name, switches in ABLATIONS.items():
+        ext = OMGExtractor(space, graph, **{**SMALL, "hidden_dim": None}, **switches)
+        assert ext(obs).shape == (2, ext.features_dim)
+        dims[name] = ext.features_dim
+    n_nodes, f_out = graph.n_nodes, SMALL["gcn_widths"][-1]
+    assert dims["graph"] - dims["rgb"] == n_nodes  # graph embedding: one value per node
+    assert dims["affor"] - dims["rgb"] == 2 * f_out  # manipulation node + target node
+    assert dims["all"] - dims["rgb"] == n_nodes + 2 * f_out
+    # With the shared hidden layer the output is its width, the concatenation is fused_dim.
+    ext = OMGExtractor(space, graph, **SMALL)
+    assert ext.features_dim == SMALL["hidden_dim"] and ext.fused_dim == dims["all"]
+    assert ext(obs).shape == (2, SMALL["hidden_dim"])
+    assert not hasattr(OMGExtractor(space, graph, **SMALL, **ABLATIONS["rgb"]), "gcn")
+
+
+def test_fast_first_layer_equals_padded_reference(graph: OMGraph, space: spaces.Dict) -> None:
+    ext = OMGExtractor(space, graph, **SMALL)
+    obs = batch(space, 5)
+    with th.no_grad():
+        fmap, _, a_hat, logits = ext.classify(obs["rgb"])
+        fast = ext.gcn_output(a_hat, logits, fmap, obs["detections"])
+        reference = ext.gcn(ext.node_features(obs["rgb"], obs["detections"]), ext.node_vectors)
+    th.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-6)
+
+
+def test_batch_samples_do_not_interact(graph: OMGraph, space: spaces.Dict) -> None:
+    ext = OMGExtractor(space, graph, **SMALL, rgb_branch="cnn")
+    obs = batch(space, 4)
+    with th.no_grad():
+        whole = ext(obs)
+        single = th.cat([ext({k: v[i : i + 1] for k, v in obs.items()}) for i in range(4)])
+    th.testing.assert_close(whole, single, rtol=1e-4, atol=1e-5)
+
+
+def test_affordance_embedding_reads_the_right_nodes(graph: OMGraph, space: spaces.Dict) -> None:
+    ext = OMGExtractor(space, graph, **{**SMALL, "hidden_dim": None}, **ABLATIONS["affor"])
+    obs = batch(space, 3)
+    with th.no_grad():
+        fmap, _, a_hat, logits = ext.classify(obs["rgb"])
+        h = ext.gcn_output(a_hat, logits, fmap, obs["detections"])
+        out = ext(obs)
+    m_idx = obs["affordance"][:, :5].argmax(1)
+    g_idx = obs["affordance"][:, 5:].argmax(1)
+    rows = th.arange(3)
+    expected = th.cat([h[rows, m_idx], h[rows, graph.target_slice.start + g_idx]], dim=1)
+    th.testing.assert_close(out[:, -expected.shape[1] :], expected)
+
+
+def test_gradients_reach_trainables_and_never_the_frozen_classifier(
+    graph: OMGraph, space: spaces.Dict
+) -> None:
+    ext = OMGExtractor(space, graph, **SMALL)
+    ext.train()
+    frozen_before = copy.deepcopy(ext.classifier.state_dict())
+    trainable_before = {n: p.detach().clone() for n, p in ext.named_parameters() if p.requires_grad}
+    opt = th.optim.Adam([p for p in ext.parameters() if p.requires_grad], lr=1e-2)
+    out = ext(batch(space, 6))
+    out.square().mean().backward()
+    for name, p in ext.named_parameters():
+        if name.startswith("classifier."):
+            assert not p.requires_grad and p.grad is None, name
+        else:
+            assert p.requires_grad and p.grad is not None, name
+            assert p.grad.abs().sum() > 0, f"zero gradient for {name}"
+    opt.step()
+    for name, value in ext.classifier.state_dict().items():  # weights and BN buffers
+        assert th.equal(value, frozen_before[name]), name
+    changed = [
+        n
+        for n, p in ext.named_parameters()
+        if p.requires_grad and not th.equal(p, trainable_before[n])
+    ]
+    assert len(changed) == len(trainable_before)
+    assert not ext.classifier.training  # train() keeps the frozen part in eval mode
+
+
+def test_frozen_module_survives_ortho_init(graph: OMGraph, space: spaces.Dict) -> None:
+    class Env(ContractEnv):
+        pass
+
+    kwargs = omg_policy_kwargs(graph, **SMALL)
+    th.manual_seed(3)
+    reference = OMGExtractor(space, **kwargs["features_extractor_kwargs"])
+    th.manual_seed(3)
+    model = A2C(
+        "MultiInputPolicy",
+        Env(),
+        policy_kwargs={**kwargs, "ortho_init": True},
+        n_steps=4,
+        device="cpu",
+    )
+    ext = model.policy.features_extractor
+    for name, value in reference.classifier.state_dict().items():
+        assert th.equal(ext.classifier.state_dict()[name], value), name
+    for a, b in zip(reference.gcn.parameters(), ext.gcn.parameters(), strict=True):
+        assert th.equal(a, b)  # bare parameters: ortho_init does not see them
+    # ...while ordinary layers were re-initialised (orthogonal, zero bias).
+    assert th.all(ext.semantic[0].bias == 0)
+
+
+def test_trained_classifier_checkpoint_is_used(
+    graph: OMGraph, space: spaces.Dict, tmp_path: Path
+) -> None:
+    clf = random_classifier(5, width=0.125, seed=7)
+    path = save_classifier(clf, tmp_path / "clf.pt", metrics={"val_map": np.float32(0.5)})
+    ext = OMGExtractor(space, graph, classifier_path=str(path), **SMALL)
+    x = batch(space, 3)["rgb"]
+    with th.no_grad():
+        _, _, a_hat, logits = ext.classify(x)
+        ref_features, ref_logits = load_classifier(path)(x)
+    th.testing.assert_close(logits, ref_logits, rtol=1e-4, atol=1e-5)  # BN folded: same function
+    th.testing.assert_close(a_hat, ref_features, rtol=1e-4, atol=1e-5)
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        OMGExtractor(space, graph, classifier_path=str(tmp_path / "nope.pt"), **SMALL)
+    wrong = save_classifier(random_classifier(4, width=0.125), tmp_path / "four.pt")
+    with pytest.raises(ValueError, match="5 manipulations but the classifier has 4"):
+        OMGExtractor(space, graph, classifier_path=str(wrong), **SMALL)
+
+
+@pytest.mark.parametrize(
+    "space_args, message",
+    [
+        (dict(n_tools=6), "graph has 4 tools but 'detections' has 6 rows"),
+        (dict(n_manip=4), "graph has 5 manipulations but 'affordance' has 4"),
+        (dict(n_targets=9), "graph has 3 targets but 'affordance' has 9"),
+    ],
+)
+def test_graph_and_space_disagreeing_is_an_error(
+    graph: OMGraph, space_args: dict, message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        OMGExtractor(contract_space(**space_args), graph, **SMALL)
+
+
+def test_other_bad_inputs(graph: OMGraph, space: spaces.Dict) -> None:
+    with pytest.raises(ValueError, match="unknown gcn_preset"):
+        OMGExtractor(space, graph, gcn_preset="huge")
+    with pytest.raises(ValueError, match="no 'image' entry"):
+        OMGExtractor(space, graph, rgb_key="image")
+    with pytest.raises(ValueError, match="Dict observation space"):
+        OMGExtractor(space["rgb"], graph)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="phrase_vectors"):
+        OMGExtractor(space, graph, phrase_vectors=np.zeros((5, 2, 7)), **SMALL)
+    with pytest.raises(ValueError, match="unknown ablation"):
+        omg_policy_kwargs(graph, ablation="none")
+
+
+def test_custom_keys_and_phrase_vectors(graph: OMGraph) -> None:
+    space = spaces.Dict(
+        image=contract_space()["rgb"],
+        goal=contract_space()["affordance"],
+        boxes=contract_space()["detections"],
+    )
+    ext = OMGExtractor(
+        space,
+        graph,
+        rgb_key="image",
+        affordance_key="goal",
+        detections_key="boxes",
+        phrase_vectors=np.random.default_rng(0).random((5, N_TARGETS, 7)),
+        **SMALL,
+    )
+    obs = batch(contract_space(), 2)
+    renamed = {"image": obs["rgb"], "goal": obs["affordance"], "boxes": obs["detections"]}
+    assert ext(renamed).shape == (2, SMALL["hidden_dim"])
+    assert ext.semantic[0].in_features == 7
+
+
+def test_policy_kwargs_are_plain_data(graph: OMGraph) -> None:
+    kwargs = omg_policy_kwargs(graph, ablation="graph", gcn_preset="paper")
+    assert kwargs["net_arch"] == [] and kwargs["ortho_init"] is False
+    assert kwargs["share_features_extractor"] is True
+    assert kwargs["features_extractor_class"] is OMGExtractor
+    fx = kwargs["features_extractor_kwargs"]
+    assert fx["use_graph"] is True and fx["use_affordance"] is False
+    assert isinstance(fx["graph"]["node_vectors"], list)
+    assert pickle.loads(pickle.dumps(kwargs)) == kwargs
+
+
+def test_a2c_learns_saves_and_reloads_in_a_fresh_process(graph: OMGraph, tmp_path: Path) -> None:
+    th.manual_seed(0)
+    model = A2C(
+        "MultiInputPolicy",
+        ContractEnv(),
+        n_steps=8,
+        seed=0,
+        device="cpu",
+        policy_kwargs=omg_policy_kwargs(graph, **SMALL),
+    )
+    model.learn(64)
+    assert model.num_timesteps == 64
+    space = model.observation_space
+    space.seed(1)
+    raw = [space.sample() for _ in range(16)]
+    obs = {k: np.stack([o[k] for o in raw]) for k in raw[0]}
+    actions, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model.zip")
+    np.savez(tmp_path / "obs.npz", **obs)
+
+    script = textwrap.dedent(f"""
+        import numpy as np
+        from stable_baselines3 import A2C
+        model = A2C.load({str(tmp_path / "model.zip")!r}, device="cpu")
+        obs = dict(np.load({str(tmp_path / "obs.npz")!r}))
+        actions, _ = model.predict(obs, deterministic=True)
+        print(type(model.policy.features_extractor).__module__)
+        print(",".join(map(str, actions.tolist())))
+    """)
+    out = subprocess.run(
+        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    module, loaded_actions = out.stdout.strip().splitlines()[-2:]
+    assert module == "affnav_sb3.extractors.omg"
+    assert loaded_actions == ",".join(map(str, actions.tolist()))
+
+
+# ------------------------------------------------------------------------ the classifier
+def test_resnet18_shapes_and_width() -> None:
+    net = ResNet18(width=0.25)
+    maps = net.forward_maps(th.zeros(2, 3, 64, 64))
+    assert [tuple(m.shape[1:]) for m in maps] == [(16, 16, 16), (32, 8, 8), (64, 4, 4), (128, 2, 2)]
+    assert sum(isinstance(m, th.nn.Conv2d) for m in ResNet18().modules()) == 20  # 17 + 3 shortcuts
+    assert sum(p.numel() for p in ResNet18().parameters()) == 11_176_512  # torchvision's, no fc
+
+
+def test_folding_batchnorm_keeps_the_function() -> None:
+    clf = random_classifier(5, width=0.25, seed=1)
+    x = th.rand(3, 3, 64, 64)
+    with th.no_grad():
+        before = clf(x)
+        folded = copy.deepcopy(clf)
+        folded.backbone.fold_batchnorm()
+        after = folded(x)
+    assert not any(isinstance(m, th.nn.BatchNorm2d) for m in folded.modules())
+    for a, b in zip(before, after, strict=True):
+        th.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_frozen_module_ignores_train_and_apply() -> None:
+    frozen = FrozenModule(th.nn.Sequential(th.nn.Linear(2, 2), th.nn.BatchNorm1d(2)))
+    weight = frozen.module[0].weight.clone()
+    frozen.train()
+    frozen.apply(lambda m: th.nn.init.zeros_(m.weight) if isinstance(m, th.nn.Linear) else None)
+    assert not frozen.training and not frozen.module[1].training
+    assert th.equal(frozen.module[0].weight, weight)
+
+
+def test_average_precision_by_hand() -> None:
+    scores = np.array([[0.9, 0.1], [0.8, 0.2], [0.3, 0.3], [0.1, 0.4]])
+    labels = np.array([[1, 0], [0, 0], [1, 0], [0, 0]])
+    ap = average_precision(scores, labels)
+    assert ap[0] == pytest.approx((1 / 1 + 2 / 3) / 2)  # positives at ranks 1 and 3
+    assert np.isnan(ap[1])  # no positive example
+    assert mean_average_precision(scores, labels) == pytest.approx(ap[0])
+
+
+def test_train_classifier_learns_a_separable_task(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+
+    def frames(n: int) -> tuple[np.ndarray, np.ndarray]:
+        labels = (rng.random((n, 3)) < 0.5).astype(np.float32)
+        x = rng.integers(0, 60, (n, 3, 32, 32)).astype(np.uint8)
+        x += (labels[:, :, None, None] * 150).astype(np.uint8)  # label c lights channel c
+        return x, labels
+
+    x, y = frames(192)
+    vx, vy = frames(64)
+    model, metrics = train_classifier(
+        x, y, vx, vy, epochs=3, batch_size=32, lr=3e-3, width=0.125, progress=False
+    )
+    assert isinstance(model, ManipulationClassifier) and not model.training
+    assert metrics["val_map"] > 0.9, metrics
+    assert len(metrics["history"]) == 3 and 0 <= metrics["best_epoch"] < 3
+    assert len(metrics["val_ap"]) == 3
+    path = save_classifier(model, tmp_path / "clf.pt", metrics)
+    again = load_classifier(path)
+    with th.no_grad():
+        th.testing.assert_close(again(th.as_tensor(vx))[1], model(th.as_tensor(vx))[1])
+    with pytest.raises(ValueError, match="labels must be"):
+        train_classifier(x, y[:10], vx, vy, epochs=1, progress=False)

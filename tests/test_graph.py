@@ -1,0 +1,231 @@
+"""OMGraph (relations -> adjacency, save/load), the pure-torch GCN and the plotting CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from affnav_sb3.graph import GCN, GCN_PRESETS, MANIPULATIONS, OMGraph, hashed_word_vectors
+from affnav_sb3.graph.show import main as show_main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_graph() -> OMGraph:
+    """Heat -- {Microwave, Toaster}; Bread -- {Toaster}; Fridge is isolated.
+
+    Nodes: 0 Heat | 1 Microwave, 2 Toaster, 3 Fridge | 4 Bread.
+    """
+    return OMGraph.from_counts(
+        manipulations=["Heat"],
+        tools=["Microwave", "Toaster", "Fridge"],
+        targets=["Bread"],
+        cooccurrence_counts=[[3, 1, 0]],
+        manipulation_totals=[4],
+        interaction=[[0, 1, 0]],
+        node_vectors=np.arange(5 * 2, dtype=np.float32).reshape(5, 2),
+    )
+
+
+def random_graph(seed: int = 0, n_tools: int = 7, n_targets: int = 6, dim: int = 8) -> OMGraph:
+    rng = np.random.default_rng(seed)
+    manip = list(MANIPULATIONS)
+    tools = [f"T{i}" for i in range(n_tools)]
+    targets = [f"G{i}" for i in range(n_targets)]
+    return OMGraph.from_counts(
+        manip,
+        tools,
+        targets,
+        cooccurrence_counts=rng.integers(0, 4, (5, n_tools)),
+        manipulation_totals=rng.integers(4, 8, 5),
+        interaction=rng.random((n_targets, n_tools)) < 0.4,
+        node_vectors=hashed_word_vectors(manip + tools + targets, dim),
+    )
+
+
+# ------------------------------------------------------------------------------- OMGraph
+def test_cooccurrence_is_normalised_by_manipulation_totals() -> None:
+    g = tiny_graph()
+    np.testing.assert_allclose(g.cooccurrence, [[0.75, 0.25, 0.0]])
+    g0 = OMGraph.from_counts(
+        ["Heat", "Cool"], ["A"], ["B"], [[2], [0]], [0, 5], [[1]], node_vectors=np.zeros((4, 3))
+    )
+    np.testing.assert_array_equal(g0.cooccurrence, [[0.0], [0.0]])  # total 0 -> zero row
+
+
+def test_binary_adjacency_is_symmetric_and_unweighted() -> None:
+    g = tiny_graph()
+    b = g.binary_adjacency()
+    expected = np.zeros((5, 5), np.float32)
+    for i, j in [(0, 1), (0, 2), (4, 2)]:  # Heat-Microwave, Heat-Toaster, Bread-Toaster
+        expected[i, j] = expected[j, i] = 1
+    np.testing.assert_array_equal(b, expected)
+    w = g.weighted_adjacency()
+    assert w[0, 1] == pytest.approx(0.75) and w[1, 0] == pytest.approx(0.75)
+    assert g.node_names == ["Heat", "Microwave", "Toaster", "Fridge", "Bread"]
+    assert g.node_kinds == ["manipulation", "tool", "tool", "tool", "target"]
+
+
+def test_normalized_adjacency_by_hand() -> None:
+    b_hat = tiny_graph().normalized_adjacency()
+    # Degrees of B + I: Heat 3, Microwave 2, Toaster 3, Fridge 1, Bread 2.
+    d = np.array([3, 2, 3, 1, 2], np.float64)
+    a = np.eye(5)
+    for i, j in [(0, 1), (0, 2), (4, 2)]:
+        a[i, j] = a[j, i] = 1
+    expected = a / np.sqrt(np.outer(d, d))
+    np.testing.assert_allclose(b_hat, expected, rtol=1e-6)
+    assert b_hat[0, 1] == pytest.approx(1 / np.sqrt(6))
+    assert b_hat[3, 3] == pytest.approx(1.0)  # isolated node keeps only its self-loop
+    np.testing.assert_allclose(b_hat, b_hat.T)
+
+
+def test_save_load_roundtrip_is_atomic_and_exact(tmp_path: Path) -> None:
+    g = random_graph()
+    g.meta["dataset"] = "unit-test"
+    path = g.save(tmp_path / "sub" / "graph.json")
+    assert sorted(p.name for p in path.parent.iterdir()) == ["graph.json"]  # no temp files left
+    loaded = OMGraph.load(path)
+    assert loaded == g
+    np.testing.assert_array_equal(loaded.normalized_adjacency(), g.normalized_adjacency())
+    assert OMGraph.coerce(str(path)) == g
+    assert OMGraph.coerce(g.to_dict()) == g
+    assert OMGraph.from_dict(json.loads(g.to_json())) == g
+
+
+def test_from_counts_with_word_vector_table() -> None:
+    names = ["Heat", "Microwave", "Bread"]
+    table = {n: v for n, v in zip(names, hashed_word_vectors(names, 4), strict=True)}
+    g = OMGraph.from_counts(
+        ["Heat"], ["Microwave"], ["Bread"], [[1]], [1], [[1]], word_vectors=table
+    )
+    np.testing.assert_array_equal(g.node_vectors[2], table["Bread"])
+    with pytest.raises(KeyError, match="Bread"):
+        OMGraph.from_counts(
+            ["Heat"],
+            ["Microwave"],
+            ["Bread"],
+            [[1]],
+            [1],
+            [[1]],
+            word_vectors={"Heat": table["Heat"], "Microwave": table["Microwave"]},
+        )
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(cooccurrence=np.zeros((1, 2))), r"\(n_manipulations, n_tools\) = \(1, 3\)"),
+        (dict(interaction=np.full((1, 3), 0.5)), "binary"),
+        (dict(node_vectors=np.zeros((4, 2))), r"\|V\| = 5"),
+        (dict(tools=["A", "A", "B"]), "duplicate"),
+        (dict(cooccurrence=-np.ones((1, 3))), "non-negative"),
+    ],
+)
+def test_invalid_graphs_are_rejected(change: dict, message: str) -> None:
+    g = tiny_graph()
+    fields = dict(
+        manipulations=g.manipulations,
+        tools=g.tools,
+        targets=g.targets,
+        cooccurrence=g.cooccurrence,
+        interaction=g.interaction,
+        node_vectors=g.node_vectors,
+    )
+    fields.update(change)
+    with pytest.raises(ValueError, match=message):
+        OMGraph(**fields)
+
+
+def test_hashed_word_vectors_are_deterministic_unit_vectors() -> None:
+    a = hashed_word_vectors(["Bread", "Toaster"], 16)
+    b = hashed_word_vectors(["Toaster", "Bread"], 16)
+    np.testing.assert_array_equal(a[0], b[1])
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, rtol=1e-6)
+    assert not np.allclose(a[0], a[1])
+
+
+# ------------------------------------------------------------------------------------ GCN
+def test_gcn_presets_are_three_layers() -> None:
+    assert GCN_PRESETS["paper"] == (1024, 1024, 512)
+    assert all(len(w) == 3 for w in GCN_PRESETS.values())
+
+
+def test_gcn_is_permutation_equivariant() -> None:
+    th.manual_seed(0)
+    adj = random_graph().normalized_adjacency()
+    n = adj.shape[0]
+    gcn = GCN(adj, in_features=6, widths=(16, 16, 8), static_features=3)
+    x, static = th.randn(4, n, 6), th.randn(n, 3)
+    perm = th.randperm(n)
+    permuted = GCN(adj[perm][:, perm], in_features=6, widths=(16, 16, 8), static_features=3)
+    permuted.load_state_dict({**gcn.state_dict(), "adjacency": permuted.adjacency})
+    out = gcn(x, static)
+    out_p = permuted(x[:, perm], static[perm])
+    assert out.shape == (4, n, 8)
+    th.testing.assert_close(out_p, out[:, perm], rtol=1e-5, atol=1e-6)
+
+
+def test_gcn_matches_the_formula_and_is_batched() -> None:
+    th.manual_seed(1)
+    adj = th.as_tensor(random_graph().normalized_adjacency())
+    n = adj.shape[0]
+    gcn = GCN(adj, in_features=5, widths=(7, 7, 4), static_features=2)
+    x, static = th.randn(3, n, 5), th.randn(n, 2)
+    # Reference: H^{l+1} = ReLU(B_hat H^l W^l + b), with H^0 = [x || static] per sample.
+    h = th.cat([x, static.expand(3, -1, -1)], dim=-1)
+    for layer in gcn.layers:
+        h = th.relu(adj @ h @ layer.weight + layer.bias)
+    th.testing.assert_close(gcn(x, static), h, rtol=1e-5, atol=1e-6)
+    per_sample = th.cat([gcn(x[i : i + 1], static) for i in range(3)])
+    th.testing.assert_close(gcn(x, static), per_sample, rtol=1e-5, atol=1e-6)
+    # The adjacency is a buffer: saved, moved, never trained.
+    assert "adjacency" in gcn.state_dict()
+    assert all(p is not gcn.adjacency for p in gcn.parameters())
+    with pytest.raises(ValueError, match=f"\\(B, {n}, F\\)"):
+        gcn(th.randn(3, n + 1, 5), static)
+
+
+def test_gcn_uses_no_linear_modules() -> None:
+    # SB3's ortho_init re-initialises nn.Linear/nn.Conv2d; the GCN must own its init.
+    gcn = GCN(np.eye(4), in_features=3, widths=(8, 8, 4))
+    assert not any(isinstance(m, (th.nn.Linear, th.nn.Conv2d)) for m in gcn.modules())
+
+
+# ------------------------------------------------------------------------------------ show
+def test_show_cli_writes_png(tmp_path: Path) -> None:
+    g = random_graph()
+    g.save(tmp_path / "graph.json")
+    assert (
+        show_main(["--graph", str(tmp_path / "graph.json"), "--out", str(tmp_path / "a.png")]) == 0
+    )
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --dataset DIR reads DIR/graph.json; run as a module like a user would.
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "affnav_sb3.graph.show",
+            "--dataset",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "b.png"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "5 manipulations" in out.stdout
+    assert (tmp_path / "b.png").stat().st_size > 1000
+
+
+def test_show_cli_reports_missing_graph(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):
+        show_main(["--dataset", str(tmp_path), "--out", str(tmp_path / "x.png")])
