@@ -105,6 +105,44 @@ class AffNavEvalCallback(BaseCallback):
         return s
 
 
+class ProgressBar(BaseCallback):
+    """A tqdm bar over timesteps with the rollout SR and SPL, and the time left."""
+
+    def __init__(self, total: int):
+        super().__init__()
+        self.total = total
+        self._done: list[dict] = []
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=self.total,
+            initial=self.model.num_timesteps,
+            unit="step",
+            desc="training",
+            dynamic_ncols=True,
+            mininterval=1.0,
+        )
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if done and "is_success" in info:
+                self._done = (self._done + [info])[-200:]
+        self.bar.n = self.model.num_timesteps
+        if self.n_calls % 20 == 0 and self._done:
+            self.bar.set_postfix(
+                SR=f"{np.mean([i['is_success'] for i in self._done]):.3f}",
+                SPL=f"{np.mean([i['spl'] for i in self._done]):.3f}",
+                refresh=False,
+            )
+        self.bar.update(0)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
 class AtomicCheckpointCallback(BaseCallback):
     """Save ``model_<steps>_steps.zip`` every ``save_freq`` calls, via a temporary file."""
 

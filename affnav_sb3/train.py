@@ -18,7 +18,12 @@ from pathlib import Path
 
 import yaml
 
-ALGOS = ("a2c", "ppo")
+ALGOS = ("a2c", "ppo", "recurrent_ppo")  # recurrent_ppo needs sb3-contrib (the zoo extra)
+POLICIES = {
+    "a2c": "MultiInputPolicy",
+    "ppo": "MultiInputPolicy",
+    "recurrent_ppo": "MultiInputLstmPolicy",
+}
 EXTRACTORS = {"omg": "all", "rgb": "rgb", "graph": "graph", "affor": "affor"}
 ENV_ID = "AffNav/AffordanceNav-v0"
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
@@ -31,6 +36,14 @@ class UsageError(Exception):
 def _algo_class(name: str):
     from stable_baselines3 import A2C, PPO
 
+    if name == "recurrent_ppo":
+        try:
+            from sb3_contrib import RecurrentPPO
+        except ImportError:
+            raise UsageError(
+                "--algo recurrent_ppo needs sb3-contrib: pip install 'affnav-sb3[zoo]'"
+            ) from None
+        return RecurrentPPO
     return {"a2c": A2C, "ppo": PPO}[name]
 
 
@@ -47,7 +60,9 @@ def load_model(path: Path, device: str = "cpu"):
     for algo in ALGOS:
         try:
             return _algo_class(algo).load(path, device=device)
-        except Exception:  # noqa: BLE001 - try the next algorithm
+        except UsageError:
+            continue
+        except Exception:  # noqa: BLE001 - a model of another algorithm; try the next one
             continue
     raise ValueError(f"{path} is not an A2C or PPO model ({cls_name[:40]})")
 
@@ -68,7 +83,7 @@ def parse_params(items: list[str]) -> dict:
 
 
 def load_hyperparams(algo: str, env_id: str, conf: Path | None) -> dict:
-    path = conf or CONFIG_DIR / f"{algo}.yml"
+    path = conf or CONFIG_DIR / f"{'ppo' if algo == 'recurrent_ppo' else algo}.yml"
     try:
         table = (
             yaml.safe_load(Path(path).read_text())
@@ -145,6 +160,11 @@ def train(args: argparse.Namespace) -> dict:
         raise UsageError(f"unknown --algo {args.algo!r}; valid: {', '.join(ALGOS)}")
     if args.extractor not in EXTRACTORS:
         raise UsageError(f"unknown --extractor {args.extractor!r}; valid: {', '.join(EXTRACTORS)}")
+    if args.env != ENV_ID and not args.env.startswith("AffNav/"):
+        raise UsageError(
+            f"unknown --env {args.env!r}; affnav_sb3 registers "
+            f"{', '.join(__import__('affnav_sb3').ENV_IDS)}"
+        )
     if args.dataset is not None and not (args.dataset / "manifest.json").is_file():
         raise UsageError(
             f"no dataset at {args.dataset}; build one with: python -m "
@@ -166,7 +186,9 @@ def train(args: argparse.Namespace) -> dict:
     hp.pop("n_envs", None)
     n_timesteps = args.n_timesteps or int(float(hp.pop("n_timesteps", 2e5)))
     hp.pop("n_timesteps", None)
-    policy = hp.pop("policy", "MultiInputPolicy")
+    policy = hp.pop("policy", POLICIES[args.algo])
+    if args.algo == "recurrent_ppo":
+        policy = POLICIES["recurrent_ppo"]
     extra = hp.pop("policy_kwargs", "{}")
     extra = eval(extra, {"th": th, "nn": th.nn}) if isinstance(extra, str) else dict(extra)  # noqa: S307 - rl-zoo semantics
     dataset = args.dataset or default_dataset()

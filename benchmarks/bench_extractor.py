@@ -18,6 +18,7 @@ was chosen for: >= 1,000 env steps/s with 2 torch threads.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from typing import Any
 
@@ -100,10 +101,11 @@ class FakeContractEnv(gym.Env):
 
 
 def time_forward_backward(
-    space: spaces.Dict, graph: OMGraph, widths: tuple[int, ...], batch: int = 60, reps: int = 10
+    space: spaces.Dict, graph: OMGraph, batch: int = 60, reps: int = 10, **kwargs: Any
 ) -> float:
-    """Median seconds of one forward+backward pass over a batch."""
-    ext = OMGExtractor(space, graph, gcn_widths=widths)
+    """Median seconds of one forward+backward pass over a batch of fresh observations (the
+    frozen-classifier cache is off, so every pass pays for the classifier)."""
+    ext = OMGExtractor(space, graph, classifier_cache_size=0, **kwargs)
     raw = [space.sample() for _ in range(batch)]
     obs = {k: th.as_tensor(np.stack([o[k] for o in raw])) for k in space.spaces}
     pre = preprocess_obs(obs, space)
@@ -133,33 +135,38 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=3000, help="timed A2C env steps per round")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--widths", default="", help="extra GCN widths to time, e.g. 64,256")
+    parser.add_argument(
+        "--widths", default="", help="extra GCN widths w to time as (w, w, w/2), e.g. 64,256"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     th.manual_seed(0)
 
+    widths = [(int(w), int(w), int(w) // 2) for w in filter(None, args.widths.split(","))]
     graph, space = make_graph(), contract_space()
+    print(f"load average before: {os.getloadavg()[0]:.2f} (other processes skew the timings)")
     print(
         f"graph: {graph.n_manipulations} manipulations, {graph.n_tools} tools, "
         f"{graph.n_targets} targets, |V|={graph.n_nodes}; rgb {IMAGE}x{IMAGE}; "
         f"torch threads={th.get_num_threads()}"
     )
-    print("\nforward+backward, batch of 60 observations (median of 10)")
-    configs = {f"preset {k}": v for k, v in GCN_PRESETS.items()}
-    for w in filter(None, args.widths.split(",")):
-        configs[f"width {w}"] = (int(w), int(w), int(w) // 2)
-    for name, widths in configs.items():
-        ms = 1000 * time_forward_backward(space, graph, widths)
-        print(f"  {name:14s} GCN {widths}: {ms:7.1f} ms")
+    print("\nforward+backward, batch of 60 observations (median of 10, classifier cache off)")
+    configs: dict[str, dict[str, Any]] = {f"preset {k}": dict(gcn_preset=k) for k in GCN_PRESETS}
+    configs["preset paper + ResNet-18 x1.0"] = dict(gcn_preset="paper", classifier_width=1.0)
+    for w in widths:
+        configs[f"GCN {w}"] = dict(gcn_widths=w)
+    for name, kw in configs.items():
+        shown = kw.get("gcn_widths") or GCN_PRESETS[kw["gcn_preset"]]
+        ms = 1000 * time_forward_backward(space, graph, **kw)
+        print(f"  {name:30s} GCN {str(tuple(shown)):18s}: {ms:7.1f} ms")
 
     print(
         f"\nA2C, 12 DummyVecEnv fake envs: {args.rounds} interleaved rounds of {args.steps} env "
         "steps per model (median; CPU time on shared machines is noisy)"
     )
     models = {"OMGExtractor(cpu)": make_a2c(omg_policy_kwargs(graph, gcn_preset="cpu"))}
-    for w in filter(None, args.widths.split(",")):
-        kw = omg_policy_kwargs(graph, gcn_widths=(int(w), int(w), int(w) // 2))
-        models[f"OMGExtractor(width {w})"] = make_a2c(kw)
+    for w in widths:
+        models[f"OMGExtractor(GCN {w})"] = make_a2c(omg_policy_kwargs(graph, gcn_widths=w))
     models["CombinedExtractor (SB3)"] = make_a2c(None)
     rates: dict[str, list[float]] = {k: [] for k in models}
     for _ in range(args.rounds):
@@ -168,9 +175,10 @@ def main() -> None:
     med = {k: float(np.median(v)) for k, v in rates.items()}
     for name, rate in med.items():
         runs = ", ".join(f"{r:.0f}" for r in rates[name])
-        print(f"  {name:26s}: {rate:7.0f} env steps/s   (runs: {runs})")
+        print(f"  {name:30s}: {rate:7.0f} env steps/s   (runs: {runs})")
     omg, base = med["OMGExtractor(cpu)"], med["CombinedExtractor (SB3)"]
-    print(f"  ratio OMG(cpu) / Combined : {omg / base:7.2f}")
+    print(f"  {'ratio OMG(cpu) / Combined':30s}: {omg / base:7.2f}")
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """OMGExtractor on your own environment, with your own small graph (no AffNav dataset needed).
 
-    python examples/omg_on_custom_env.py [--steps 600]
+    python examples/omg_on_custom_env.py [--steps 4000]
 
 The toy world is a corridor of stations. Each station holds one appliance; the agent is asked
 for an affordance such as ("Heat", "Bread") and must say Done at a station whose appliance
@@ -25,6 +25,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import A2C
+from stable_baselines3.common.env_util import make_vec_env
 
 from affnav_sb3.extractors import omg_policy_kwargs
 from affnav_sb3.graph import OMGraph, hashed_word_vectors
@@ -46,11 +47,19 @@ def toy_graph() -> OMGraph:
     """The graph a user would mine or write down for this world."""
     # How often each tool was at a place affording each manipulation, and how many such places.
     counts = [[3, 0, 0, 1], [0, 3, 0, 0], [0, 0, 2, 0]]
-    interaction = [[int(any((m, g) in AFFORDS[t] for m in MANIPULATIONS)) for t in TOOLS]
-                   for g in TARGETS]
+    interaction = [
+        [int(any((m, g) in AFFORDS[t] for m in MANIPULATIONS)) for t in TOOLS] for g in TARGETS
+    ]
     names = MANIPULATIONS + TOOLS + TARGETS
-    return OMGraph.from_counts(MANIPULATIONS, TOOLS, TARGETS, counts, [3, 3, 2], interaction,
-                               node_vectors=hashed_word_vectors(names))
+    return OMGraph.from_counts(
+        MANIPULATIONS,
+        TOOLS,
+        TARGETS,
+        counts,
+        [3, 3, 2],
+        interaction,
+        node_vectors=hashed_word_vectors(names),
+    )
 
 
 class StationCorridorEnv(gym.Env):
@@ -116,21 +125,24 @@ def success_rate(model: A2C, episodes: int = 50, seed: int = 100) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--steps", type=int, default=4000)
     args = parser.parse_args()
     th.set_num_threads(2)
 
     # --- the core usage ---------------------------------------------------------------------
     graph = toy_graph()  # or OMGraph.load("graph.json")
-    env = StationCorridorEnv()
+    env = make_vec_env(StationCorridorEnv, n_envs=8, seed=0)
     policy_kwargs = omg_policy_kwargs(graph, gcn_preset="cpu")  # + classifier_path="clf.pt"
-    model = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, learning_rate=1e-3, seed=0)
+    model = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=0)
     model.learn(args.steps)
     # -----------------------------------------------------------------------------------------
 
-    print(f"features_dim={model.policy.features_extractor.features_dim}, "
-          f"graph |V|={graph.n_nodes}, trained {model.num_timesteps} steps")
-    print(f"greedy success rate on 50 episodes: {success_rate(model):.2f}")
+    untrained = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=0)
+    print(f"graph |V|={graph.n_nodes}, features_dim={model.policy.features_extractor.features_dim}")
+    print(
+        f"greedy success rate, 50 episodes: untrained {success_rate(untrained):.2f}, "
+        f"after {model.num_timesteps} steps {success_rate(model):.2f}"
+    )
 
 
 if __name__ == "__main__":

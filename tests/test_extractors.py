@@ -19,7 +19,7 @@ from stable_baselines3 import A2C
 from stable_baselines3.common.preprocessing import preprocess_obs
 
 from affnav_sb3.extractors import ABLATIONS, OMGExtractor, omg_policy_kwargs
-from affnav_sb3.extractors.omg import FrozenModule, roi_average_pool
+from affnav_sb3.extractors.omg import FrozenModule, FrozenOutputCache, roi_average_pool
 from affnav_sb3.graph import MANIPULATIONS, OMGraph, hashed_word_vectors
 from affnav_sb3.perception.manipulation import (
     ManipulationClassifier,
@@ -127,6 +127,54 @@ def graph() -> OMGraph:
 @pytest.fixture(scope="module")
 def space() -> spaces.Dict:
     return contract_space()
+
+
+# ------------------------------------------------------------------------ frozen cache
+def test_classifier_cache_is_exact_and_bounded(graph: OMGraph, space: spaces.Dict) -> None:
+    cached = OMGExtractor(space, graph, **SMALL, classifier_cache_size=6)
+    plain = OMGExtractor(space, graph, **SMALL, classifier_cache_size=0)
+    plain.load_state_dict(cached.state_dict())
+    a, b = batch(space, 4, seed=1), batch(space, 4, seed=2)
+    mixed = {k: th.cat([a[k][:2], b[k][:2]]) for k in a}
+    with th.no_grad():
+        for obs in (a, a, mixed, b):
+            th.testing.assert_close(cached(obs), plain(obs), rtol=0, atol=0)
+    cache = cached.classifier_cache
+    # a: 4 misses; a again: 4 hits; mixed: 2 hits + 2 misses; b: 2 hits (seen in mixed) + 2.
+    assert (cache.hits, cache.misses) == (4 + 2 + 2, 4 + 2 + 2)
+    assert len(cache) == 6  # capacity bound, least recently used evicted first
+    assert len(plain.classifier_cache) == 0
+
+
+def test_cache_keys_stay_exact_for_unnormalised_frames() -> None:
+    cache = FrozenOutputCache(8)
+
+    def total(x: th.Tensor) -> tuple[th.Tensor]:
+        return (x.flatten(1).sum(1),)
+
+    # 0-255 floats (normalize_images=False) must not be quantised into the same key.
+    a, b = th.full((1, 3, 2, 2), 100.0), th.full((1, 3, 2, 2), 200.0)
+    assert cache(a, total)[0].item() == 1200.0 and cache(b, total)[0].item() == 2400.0
+    assert (cache.hits, cache.misses) == (0, 2)
+    assert cache(th.cat([b, a]), total)[0].tolist() == [2400.0, 1200.0]
+    assert cache.hits == 2
+
+
+def test_cache_ring_wrapping_over_its_own_hits() -> None:
+    cache = FrozenOutputCache(4)
+
+    def total(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        return x.flatten(1).sum(1), -x.flatten(1).sum(1)
+
+    frames = th.arange(8, dtype=th.float32).reshape(8, 1, 1, 1) / 255.0
+    for batch_ in (frames[:4], frames[[3, 2, 4, 5]], frames[[6, 2, 7, 4]], frames):
+        got = cache(batch_, total)
+        expected = total(batch_)
+        for g, e in zip(got, expected, strict=True):
+            th.testing.assert_close(g, e)
+    assert len(cache) <= 4
+    # Too big a batch for the cache: computed directly, nothing stored.
+    assert cache(th.rand(5, 1, 2, 2), total)[0].shape == (5,)
 
 
 # --------------------------------------------------------------------------- RoI pooling

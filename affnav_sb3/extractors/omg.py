@@ -32,7 +32,9 @@ Per observation:
    puts the action and value heads straight on this shared layer.
 
 The graph is constant: only node features change per observation. Everything is batched; there
-is no Python loop over the batch or the nodes.
+is no Python loop over the batch or the nodes. The frozen classifier's outputs are memoised per
+frame (:class:`FrozenOutputCache`), because on-policy algorithms evaluate every observation
+again in their update; that halves the classifier's share of the training time.
 
 Robust to ``ortho_init=True``: SB3 then re-initialises every ``nn.Linear``/``nn.Conv2d`` in the
 extractor. The GCN holds bare parameters (untouched), and the frozen classifier sits in a
@@ -44,7 +46,6 @@ weights and BatchNorm statistics never change. :func:`omg_policy_kwargs` still d
 from __future__ import annotations
 
 import os
-from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -112,57 +113,92 @@ class FrozenOutputCache:
     On-policy training evaluates every observation at least twice: once while collecting the
     rollout and again in the update (and SB3's bootstrap value of the last observation is the
     first observation of the next rollout). The classifier is frozen and deterministic, so its
-    outputs for an image already seen are looked up instead of recomputed. The key is the whole
-    quantised frame, so a hit is exact, never an approximation. Least-recently-used entries are
-    evicted beyond ``capacity``; CPU tensors only (on an accelerator the host copy of every
-    frame would cost more than it saves).
+    outputs for a frame already seen are looked up instead of recomputed. The key is the whole
+    frame, so a hit is exact, never an approximation. Outputs live in preallocated ring
+    buffers of ``capacity`` rows (oldest entry overwritten first), so a lookup is one
+    ``index_select`` per output. CPU tensors only: on an accelerator the host copy of every
+    frame would cost more than it saves, so there the cache is bypassed.
 
-    :param capacity: most frames kept; about 22 kB each for a 64x64 frame and the CPU classifier.
+    :param capacity: most frames kept; 0 disables the cache.
     """
 
     def __init__(self, capacity: int) -> None:
-        self.capacity = int(capacity)
-        self._store: OrderedDict[bytes, tuple[th.Tensor, ...]] = OrderedDict()
+        self.capacity = max(0, int(capacity))
+        self._slot_of: dict[bytes, int] = {}
+        self._key_in: list[bytes | None] = [None] * self.capacity
+        self._buffers: list[th.Tensor] = []
+        self._next = 0
         self.hits = 0
         self.misses = 0
 
     def __len__(self) -> int:
-        return len(self._store)
+        return len(self._slot_of)
 
     def clear(self) -> None:
-        self._store.clear()
+        """Forget every entry and reset the hit/miss counts (the buffers are kept)."""
+        self._slot_of.clear()
+        self._key_in = [None] * self.capacity
+        self._next = 0
+        self.hits = self.misses = 0
+
+    def _keys(self, images: th.Tensor) -> list[bytes]:
+        # Frames that were uint8 / 255 (SB3's image preprocessing) are keyed by their 4x smaller
+        # uint8 bytes; anything else (e.g. normalize_images=False) by its exact float bytes.
+        q = (images * 255.0).round_().clamp_(0, 255).to(th.uint8)
+        exact = bool(th.equal(q.to(images.dtype) / 255.0, images))
+        frames = (q if exact else images).flatten(1).numpy()
+        return [row.tobytes() for row in frames]
+
+    def _store(self, keys: list[bytes], outputs: Sequence[th.Tensor]) -> None:
+        if not self._buffers:
+            self._buffers = [o.new_empty((self.capacity, *o.shape[1:])) for o in outputs]
+        slots = []
+        for k in keys:
+            slot = self._next
+            self._next = (self._next + 1) % self.capacity
+            old = self._key_in[slot]
+            if old is not None and self._slot_of.get(old) == slot:
+                del self._slot_of[old]
+            self._key_in[slot] = k
+            self._slot_of[k] = slot
+            slots.append(slot)
+        index = th.as_tensor(slots)
+        for buf, o in zip(self._buffers, outputs, strict=True):
+            buf.index_copy_(0, index, o.detach())
 
     def __call__(
         self, images: th.Tensor, compute: Callable[[th.Tensor], Sequence[th.Tensor]]
     ) -> list[th.Tensor]:
-        """``compute(images)`` (per-sample outputs along dim 0), reusing cached rows.
+        """``compute(images)`` (outputs batched along dim 0), reusing cached rows.
 
-        :param images: ``(B, C, H, W)`` floats that are uint8 frames divided by 255.
+        :param images: ``(B, C, H, W)`` frames.
         """
-        if self.capacity <= 0 or images.device.type != "cpu":
+        if len(images) > self.capacity or images.device.type != "cpu":
             return list(compute(images))
-        # Quantising back to uint8 is exact for frames that were uint8 / 255.
-        frames = (images * 255.0).round_().clamp_(0, 255).to(th.uint8).flatten(1).numpy()
-        keys = [row.tobytes() for row in frames]
-        found = [self._store.get(k) for k in keys]
-        missing = [i for i, f in enumerate(found) if f is None]
+        keys = self._keys(images.detach())
+        slots = [self._slot_of.get(k, -1) for k in keys]
+        missing = [i for i, slot in enumerate(slots) if slot < 0]
         self.hits += len(keys) - len(missing)
         self.misses += len(missing)
         if len(missing) == len(keys):
             outputs = list(compute(images))
-            rows = [tuple(o[i] for o in outputs) for i in range(len(keys))]
-        else:
-            if missing:
-                new = compute(images[missing])
-                for j, i in enumerate(missing):
-                    found[i] = tuple(o[j] for o in new)
-            rows = found  # type: ignore[assignment]
-            outputs = [th.stack([r[n] for r in rows]) for n in range(len(rows[0]))]  # type: ignore[index]
-        for k, r in zip(keys, rows, strict=True):
-            self._store[k] = r  # type: ignore[assignment]
-            self._store.move_to_end(k)
-        while len(self._store) > self.capacity:
-            self._store.popitem(last=False)
+            self._store(keys, outputs)
+            return outputs
+        if not missing:
+            index = th.as_tensor(slots)
+            return [buf.index_select(0, index) for buf in self._buffers]
+        # Read the hits before storing the new rows: the ring may overwrite their slots.
+        hit_pos = th.as_tensor([i for i, slot in enumerate(slots) if slot >= 0])
+        hit_slots = th.as_tensor([slot for slot in slots if slot >= 0])
+        miss_pos = th.as_tensor(missing)
+        new = list(compute(images[miss_pos]))
+        outputs = []
+        for buf, fresh in zip(self._buffers, new, strict=True):
+            out = buf.new_empty((len(keys), *buf.shape[1:]))
+            out[hit_pos] = buf.index_select(0, hit_slots)
+            out[miss_pos] = fresh
+            outputs.append(out)
+        self._store([keys[i] for i in missing], new)
         return outputs
 
 
@@ -435,6 +471,7 @@ class OMGExtractor(BaseFeaturesExtractor):
                 k: th.as_tensor(np.asarray(v))[None] for k, v in observation_space.sample().items()
             }
             fused = self.fuse(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
+        self.classifier_cache.clear()  # the random sample is no observation
         self.fused_dim = int(fused.shape[1])
         if hidden_dim:
             self.hidden: nn.Module = nn.Sequential(nn.Linear(self.fused_dim, hidden_dim), nn.ReLU())
@@ -591,7 +628,8 @@ def omg_policy_kwargs(
         raise ValueError(f"unknown ablation {ablation!r}; choose from {list(ABLATIONS)}")
     kwargs: dict[str, Any] = dict(
         graph=OMGraph.coerce(graph).to_dict(),
-        classifier_path=None if classifier_path is None else os.fspath(classifier_path),
+        # Absolute, because the path is stored in model.zip and read again wherever it is loaded.
+        classifier_path=None if classifier_path is None else os.path.abspath(classifier_path),
         gcn_preset=gcn_preset,
         **ABLATIONS[ablation],
     )

@@ -152,6 +152,8 @@ def save_classifier(
     metrics: dict[str, Any] | None = None,
 ) -> Path:
     """Save architecture, weights and (optionally) metrics; written atomically."""
+    if model.channels_last:
+        raise ValueError("save the classifier before for_inference(): its BatchNorm is folded")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {

@@ -1,0 +1,194 @@
+"""Env-only throughput: steps/s of AffordanceNav with a random policy and no learning.
+
+    python benchmarks/bench_env.py [--dataset ~/.cache/affnav_sb3/small] [--steps 50000]
+        [--live-steps 3000] [--vec-steps 3000] [--n-envs 12] [--start-method forkserver]
+
+It prints, each against its target with PASS/FAIL where there is one:
+
+(a) the cache backend, ``gymnasium.make("AffNav/AffordanceNav-v0", dataset=..., split="train")``
+    in this process, warm (every train scene's frame cache built and opened, and a warm-up
+    loop run first). Target >= 20,000 steps/s.
+(b) the live backend, ``"AffNav/AffordanceNavLive-v0"`` at 64x64, as registered (every train
+    scene; the backend keeps 4 scenes open, so most resets rebuild a scene), and, to separate
+    render cost from scene building, restricted to 4 train scenes that stay open. Target
+    >= 1,000 steps/s. Then the cache / live ratio of this run.
+(c) SB3 ``make_vec_env`` with ``--n-envs`` cache-backend envs, ``DummyVecEnv`` vs
+    ``SubprocVecEnv`` (``--start-method``), stepping a batch of random actions per
+    ``vec_env.step``; steps/s counts single-env steps, and which one is faster.
+
+Actions are uniform over the 6 actions (Done included, so episodes last ~6 steps and resets
+are frequent); the time spent in ``reset`` is printed separately for (a) and (b). Seeded by
+``--seed``. Workers get ``OMP_NUM_THREADS=1`` and one torch thread.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy/torch; inherited by workers
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
+
+import affnav_sb3  # noqa: E402, F401  (registers the env ids)
+
+CACHE_ID, LIVE_ID = "AffNav/AffordanceNav-v0", "AffNav/AffordanceNavLive-v0"
+TARGET_CACHE, TARGET_LIVE = 20_000, 1_000
+
+
+def verdict(value: float, target: float) -> str:
+    return "PASS" if value >= target else "FAIL"
+
+
+def warm_cache(env: gym.Env) -> gym.Env:
+    """Build (if missing) and open every scene's frame cache, so timing never renders."""
+    base = env.unwrapped
+    for name in base.scene_names:
+        base.backend._load(base.data.scenes[name])  # builds lazily, then memory-maps
+    return env
+
+
+def make_cache_env(dataset: str) -> gym.Env:
+    """A warm cache-backend env (module level, so SubprocVecEnv workers can build it)."""
+    torch.set_num_threads(1)
+    return warm_cache(gym.make(CACHE_ID, dataset=dataset, split="train"))
+
+
+def run_single(env: gym.Env, steps: int, seed: int) -> tuple[float, float, int]:
+    """Step ``env`` with random actions; returns (total s, s in reset, episodes)."""
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(env.action_space.n, size=steps)
+    t_reset, episodes = 0.0, 0
+    t0 = time.perf_counter()
+    env.reset(seed=seed)
+    t_reset += time.perf_counter() - t0
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(int(a))
+        if terminated or truncated:
+            t1 = time.perf_counter()
+            env.reset()
+            t_reset += time.perf_counter() - t1
+            episodes += 1
+    return time.perf_counter() - t0, t_reset, episodes
+
+
+def report_single(label: str, steps: int, timing, target: float | None) -> float:
+    total, t_reset, episodes = timing
+    rate = steps / total
+    tail = f"  target >= {target:,} steps/s  {verdict(rate, target)}" if target else ""
+    print(
+        f"  {label}: {rate:,.0f} steps/s ({steps} steps in {total:.2f} s; {episodes} episodes, "
+        f"{t_reset / total:.0%} of the time in reset, {t_reset / max(episodes, 1) * 1e3:.2f} ms "
+        f"per reset; {(total - t_reset) / steps * 1e6:.0f} us per step){tail}"
+    )
+    return rate
+
+
+def run_vec(vec_env, steps: int, seed: int) -> float:
+    """Single-env steps/s of ``vec_env`` stepping batches of random actions."""
+    n = vec_env.num_envs
+    rng = np.random.default_rng(seed)
+    vec_env.seed(seed)
+    vec_env.reset()
+    for _ in range(50):  # warm-up: page in frames, settle the workers
+        vec_env.step(rng.integers(6, size=n))
+    batches = max(steps // n, 1)
+    actions = rng.integers(6, size=(batches, n))
+    t0 = time.perf_counter()
+    for a in actions:
+        vec_env.step(a)
+    return batches * n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", default="~/.cache/affnav_sb3/small")
+    ap.add_argument("--steps", type=int, default=50_000, help="cache-backend steps, (a)")
+    ap.add_argument("--warmup", type=int, default=5_000, help="untimed cache-backend steps")
+    ap.add_argument("--live-steps", type=int, default=3_000, help="live-backend steps, (b)")
+    ap.add_argument("--vec-steps", type=int, default=30_000, help="single-env steps per VecEnv")
+    ap.add_argument("--n-envs", type=int, default=12)
+    ap.add_argument("--start-method", default="forkserver", help="SubprocVecEnv start method")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--skip-vec", action="store_true", help="skip (c)")
+    args = ap.parse_args()
+    dataset = str(Path(args.dataset).expanduser())
+    torch.set_num_threads(1)
+    print(
+        f"dataset {dataset}; load average at start {os.getloadavg()[0]:.2f} "
+        f"({os.cpu_count()} CPUs); OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}"
+    )
+
+    print("(a) cache backend, one process, warm")
+    t0 = time.perf_counter()
+    env = make_cache_env(dataset)
+    print(
+        f"  make + open {len(env.unwrapped.scene_names)} scene caches: "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
+    run_single(env, args.warmup, args.seed + 1)
+    cache_rate = report_single(
+        CACHE_ID, args.steps, run_single(env, args.steps, args.seed), TARGET_CACHE
+    )
+    env.close()
+
+    print("(b) live backend, 64x64")
+    env = gym.make(LIVE_ID, dataset=dataset, split="train")
+    names = env.unwrapped.scene_names
+    run_single(env, 200, args.seed + 1)
+    live_rate = report_single(
+        f"{LIVE_ID} ({len(names)} train scenes, 4 kept open)",
+        args.live_steps,
+        run_single(env, args.live_steps, args.seed),
+        TARGET_LIVE,
+    )
+    env.close()
+    four = names[:: max(len(names) // 4, 1)][:4]
+    env = gym.make(LIVE_ID, dataset=dataset, split="train", scenes=four)
+    run_single(env, 200, args.seed + 1)  # opens the 4 scenes
+    live4_rate = report_single(
+        f"{LIVE_ID} (scenes={four}, all open)",
+        args.live_steps,
+        run_single(env, args.live_steps, args.seed),
+        TARGET_LIVE,
+    )
+    env.close()
+    print(
+        f"  ratio cache / live: {cache_rate / live_rate:.1f}x "
+        f"(cache / live with 4 open scenes: {cache_rate / live4_rate:.1f}x)"
+    )
+
+    if args.skip_vec:
+        return
+    print(f"(c) make_vec_env, {args.n_envs} cache-backend envs, batched random actions")
+    rates = {}
+    for cls, kwargs in ((DummyVecEnv, None), (SubprocVecEnv, {"start_method": args.start_method})):
+        t0 = time.perf_counter()
+        vec_env = make_vec_env(
+            make_cache_env,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            env_kwargs={"dataset": dataset},
+            vec_env_cls=cls,
+            vec_env_kwargs=kwargs,
+        )
+        made = time.perf_counter() - t0
+        rates[cls.__name__] = rate = run_vec(vec_env, args.vec_steps, args.seed)
+        vec_env.close()
+        extra = f", start_method={args.start_method}" if kwargs else ""
+        print(f"  {cls.__name__}{extra}: {rate:,.0f} steps/s (made and warmed in {made:.1f} s)")
+    best = max(rates, key=rates.__getitem__)
+    other = min(rates, key=rates.__getitem__)
+    print(f"  faster: {best} ({rates[best] / rates[other]:.2f}x {other})")
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,162 @@
+"""The training command: smoke runs, save/load/evaluate, resume after a kill, rl_zoo3, errors."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _train(args, env=None, **kw):
+    return subprocess.run(
+        [sys.executable, "-m", "affnav_sb3.train", *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+        **kw,
+    )
+
+
+def _common(tiny, logs, n=256):
+    return [
+        "--dataset",
+        str(tiny),
+        "-f",
+        str(logs),
+        "-n",
+        str(n),
+        "--n-envs",
+        "2",
+        "--eval-freq",
+        "128",
+        "--eval-episodes",
+        "2",
+        "--no-progress",
+    ]
+
+
+@pytest.mark.parametrize("algo", ["a2c", "ppo"])
+@pytest.mark.parametrize("extractor", ["omg", "rgb", "graph", "affor"])
+def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path):
+    from affnav_sb3.evaluate import evaluate
+    from affnav_sb3.train import build_parser, train
+
+    args = build_parser().parse_args(
+        [
+            "--algo",
+            algo,
+            "--extractor",
+            extractor,
+            *_common(tiny_dataset, tmp_path),
+            "-params",
+            "n_steps:16",
+            *(["batch_size:32"] if algo == "ppo" else []),
+        ]
+    )
+    result = train(args)
+    run = Path(result["run"])
+    assert result["timesteps"] >= 256
+    for name in ("config.yml", "best_model.zip", "evaluations.npz", "final_model.zip"):
+        assert (run / name).is_file(), name
+    assert list((run / "tb").rglob("events.out.tfevents.*"))
+    res = evaluate(str(run / "best_model.zip"), "val", tiny_dataset, episodes=2)
+    assert len(res["records"]) == 2
+
+
+def test_resume_after_kill(tiny_dataset, tmp_path):
+    args = _common(tiny_dataset, tmp_path, n=1200) + ["--save-freq", "100"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "affnav_sb3.train", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    run = tmp_path / "a2c" / "AffNav-AffordanceNav-v0_1"
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(run.glob("checkpoints/model_*_steps.zip"))) < 2:
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    steps = sorted(int(p.stem.split("_")[1]) for p in run.glob("checkpoints/model_*.zip"))
+    assert steps and steps[-1] < 1200
+    out = _train(args + ["--resume"], timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert f"from model_{steps[-1]}_steps.zip" in out.stdout
+    assert not list(tmp_path.glob("a2c/AffNav-AffordanceNav-v0_2"))  # same run continued
+    from stable_baselines3 import A2C
+
+    assert A2C.load(run / "final_model.zip").num_timesteps >= 1200
+    evals = np.load(run / "evaluations.npz")
+    assert evals["timesteps"][-1] >= 1200 and len(evals["timesteps"]) >= 2
+    assert len(list((run / "tb").rglob("events.out.tfevents.*"))) >= 2
+    assert len(list((run / "tb").iterdir())) == 1  # one TensorBoard curve
+
+
+def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
+    (tmp_path / "home").mkdir()
+    (tmp_path / "home" / "small").symlink_to(tiny_dataset)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rl_zoo3.train",
+            "--algo",
+            "a2c",
+            "--env",
+            "AffNav/AffordanceNav-v0",
+            "--gym-packages",
+            "affnav_sb3",
+            "-conf",
+            str(REPO / "zoo_configs" / "a2c_omg.py"),
+            "-n",
+            "256",
+            "-f",
+            str(tmp_path / "logs"),
+            "--eval-freq",
+            "-1",
+            "--n-eval-envs",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "AFFNAV_HOME": str(tmp_path / "home")},
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (
+        tmp_path / "logs" / "a2c" / "AffNav-AffordanceNav-v0_1" / "AffNav-AffordanceNav-v0.zip"
+    ).is_file()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--algo", "dqn"], "unknown --algo 'dqn'; valid: a2c, ppo, recurrent_ppo"),
+        (["--extractor", "cnn"], "unknown --extractor 'cnn'; valid: omg, rgb, graph, affor"),
+        (["-params", "learning_rate"], "malformed -params entry 'learning_rate'"),
+        (["--resume"], "--resume: no run of a2c"),
+    ],
+)
+def test_bad_input_is_one_line(extra, message, tiny_dataset, tmp_path):
+    out = _train(_common(tiny_dataset, tmp_path) + extra, timeout=120)
+    assert out.returncode != 0
+    assert out.stderr.strip().splitlines()[-1].startswith("error: " + message)
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_yaml_and_missing_dataset(tiny_dataset, tmp_path):
+    bad = tmp_path / "bad.yml"
+    bad.write_text("AffNav/AffordanceNav-v0: [unclosed\n")
+    out = _train(_common(tiny_dataset, tmp_path) + ["-conf", str(bad)], timeout=120)
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("error: cannot read hyperparameters")
+    out = _train(["--dataset", str(tmp_path / "none"), "--no-progress"], timeout=120)
+    assert "error: no dataset at" in out.stderr and "affnav_sb3.collect" in out.stderr
+    assert "Traceback" not in out.stderr
