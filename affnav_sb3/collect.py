@@ -256,6 +256,7 @@ def _summary(records, affordances, per_manip, planner_calls, planner_hits, wall)
         ):
             stats[key] += r["stats"][key]
     counts = [np.mean(v) for v in per_aff.values()] or [0]
+    rejected_share = stats["rejected_plans"] / max(stats["accepted_plans"], 1)
     mins = [min(v) for v in per_aff.values()] or [0]
     lines = [
         "| quantity | value |",
@@ -274,7 +275,7 @@ def _summary(records, affordances, per_manip, planner_calls, planner_hits, wall)
         f"| plans executed in the simulator / execution-cache hits | {stats['executions']} / "
         f"{stats['execution_cache_hits']} |",
         f"| planner-accepted but simulator-rejected plans | {stats['rejected_plans']} of "
-        f"{stats['accepted_plans']} ({stats['rejected_plans'] / max(stats['accepted_plans'], 1):.1%}) |",
+        f"{stats['accepted_plans']} ({rejected_share:.1%}) |",
         f"| wall time | {wall:.1f} s |",
     ]
     return {

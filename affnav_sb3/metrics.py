@@ -221,7 +221,7 @@ def format_tables(
     show_n: bool = False,
     tables: Iterable[int] = (1, 2),
 ) -> str:
-    """Markdown tables laid out like the paper's Table 1 (ALL and L≥5) and Table 2 (per manipulation).
+    """Markdown tables laid out like the paper's Table 1 (ALL, L≥5) and Table 2 (per manipulation).
 
     Rates print as percentages with one decimal; a cell with no data prints as ``–``.
 

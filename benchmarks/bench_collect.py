@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -26,18 +27,29 @@ from affnav_sb3.collect import PRESETS, collect, preset_scenes
 TARGETS_S = {"tiny": 60.0, "small": 300.0, "full": 1800.0}
 
 
+def cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children (the pool)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def bench_preset(preset: str, workers: int, seed: int) -> None:
     n_scenes = len(preset_scenes(preset, seed))
     with tempfile.TemporaryDirectory(prefix=f"bench_collect_{preset}_") as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         summary = collect(preset, Path(tmp) / preset, workers=workers, seed=seed, quiet=True)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     target = TARGETS_S[preset]
     accepted, rejected = summary["accepted_plans"], summary["rejected_plans"]
     print(
         f"  {preset}: {wall:.1f} s wall, {n_scenes} scenes, {n_scenes / wall:.3f} scenes/s "
         f"({wall / n_scenes:.1f} s/scene), {summary['affordances']} affordances  "
         f"target <= {target:g} s  {'PASS' if wall <= target else 'FAIL'}"
+    )
+    print(
+        f"    CPU {cpu:.1f} s in all processes = {cpu / wall:.2f} of {workers} workers' cores "
+        "busy on average (below the worker count: waiting on other load or on the slowest scene)"
     )
     print(
         f"    planner calls {summary['planner_calls']}, executions {summary['executions']}, "

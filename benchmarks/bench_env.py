@@ -1,7 +1,7 @@
 """Env-only throughput: steps/s of AffordanceNav with a random policy and no learning.
 
     python benchmarks/bench_env.py [--dataset ~/.cache/affnav_sb3/small] [--steps 50000]
-        [--live-steps 3000] [--vec-steps 3000] [--n-envs 12] [--start-method forkserver]
+        [--live-steps 3000] [--vec-steps 30000] [--n-envs 12] [--start-method forkserver]
 
 It prints, each against its target with PASS/FAIL where there is one:
 

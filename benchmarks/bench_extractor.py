@@ -133,8 +133,8 @@ def steps_per_second(model: A2C, steps: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--steps", type=int, default=3000, help="timed A2C env steps per round")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=2400, help="timed A2C env steps per round")
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument(
         "--widths", default="", help="extra GCN widths w to time as (w, w, w/2), e.g. 64,256"
     )
@@ -162,7 +162,7 @@ def main() -> None:
 
     print(
         f"\nA2C, 12 DummyVecEnv fake envs: {args.rounds} interleaved rounds of {args.steps} env "
-        "steps per model (median; CPU time on shared machines is noisy)"
+        "steps per model (the best round is the least disturbed by other processes)"
     )
     models = {"OMGExtractor(cpu)": make_a2c(omg_policy_kwargs(graph, gcn_preset="cpu"))}
     for w in widths:
@@ -173,11 +173,14 @@ def main() -> None:
         for name, model in models.items():
             rates[name].append(steps_per_second(model, args.steps))
     med = {k: float(np.median(v)) for k, v in rates.items()}
-    for name, rate in med.items():
+    best = {k: float(np.max(v)) for k, v in rates.items()}
+    print(f"  {'':30s}  {'median':>7s} {'best':>7s}  env steps/s")
+    for name in rates:
         runs = ", ".join(f"{r:.0f}" for r in rates[name])
-        print(f"  {name:30s}: {rate:7.0f} env steps/s   (runs: {runs})")
-    omg, base = med["OMGExtractor(cpu)"], med["CombinedExtractor (SB3)"]
-    print(f"  {'ratio OMG(cpu) / Combined':30s}: {omg / base:7.2f}")
+        print(f"  {name:30s}: {med[name]:7.0f} {best[name]:7.0f}   (runs: {runs})")
+    for label, stat in (("median", med), ("best", best)):
+        ratio = stat["OMGExtractor(cpu)"] / stat["CombinedExtractor (SB3)"]
+        print(f"  ratio OMG(cpu) / Combined ({label}): {ratio:.2f}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

@@ -110,7 +110,7 @@ def test_reward_and_termination(tiny_dataset):
 def test_truncation_is_configurable(tiny_dataset):
     env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, max_steps=7)
     env.reset(seed=0)
-    for k in range(7):
+    for _ in range(7):
         _, _, term, trunc, info = env.step(1)  # rotating never ends an episode
     assert trunc and not term and info["is_success"] is False
 

@@ -28,26 +28,32 @@ def has_start(scene: dict, affordance: str) -> bool:
 
 
 def sample_episode(
-    scene: dict, affordance: str, rng: np.random.Generator, episode_id: int = -1
+    scene: dict,
+    affordance: str,
+    rng: np.random.Generator,
+    episode_id: int = -1,
+    to_targets: np.ndarray | None = None,
+    with_nearest: bool = True,
 ) -> dict:
     """Draw a start state: a reachable position that is not a target place, a random rotation,
     horizon 0.
 
     :param scene: a ``scene.json`` record.
+    :param to_targets: ``grid.distances_to(targets)``, if the caller caches it.
+    :param with_nearest: also list E*, the target places at the shortest distance (one more
+        breadth-first search; the env does it lazily for train episodes).
     """
     grid = grid_for(scene["floorplan"])
     targets = sorted(scene["targets"][affordance])
+    if to_targets is None:
+        to_targets = grid.distances_to(targets)
     free = np.setdiff1d(np.arange(grid.n_positions), targets)
     pos = int(free[rng.integers(len(free))])
     rot = int(ROTATIONS[rng.integers(len(ROTATIONS))])
     start = grid.state_id(pos, rot, 0)
-    dist = grid.distances_from(start)
-    per_target = [int(dist[grid.states_at([t])].min()) for t in targets]
-    best = min(per_target)
-    nearest = [t for t, d in zip(targets, per_target) if d == best]  # E*: ties all count
     x, z = grid.positions[pos]
     manipulation, target = scene["affordance_pairs"][affordance]
-    return {
+    episode = {
         "episode_id": episode_id,
         "scene": scene["scene"],
         "floorplan": scene["floorplan"],
@@ -57,9 +63,19 @@ def sample_episode(
         "start": [float(x), float(z), rot, 0],
         "start_position": pos,
         "target_places": targets,
-        "nearest_targets": nearest,
-        "shortest_path_length": int(best) + 1,
+        "shortest_path_length": int(to_targets[start]) + 1,
     }
+    if with_nearest:
+        episode["nearest_targets"] = nearest_targets(grid, start, targets)
+    return episode
+
+
+def nearest_targets(grid: NavGrid, start: int, targets: list[int]) -> list[int]:
+    """E*: the target places reached by some shortest path from ``start`` (ties all count)."""
+    dist = grid.distances_from(start)
+    per_target = [int(dist[grid.states_at([t])].min()) for t in targets]
+    best = min(per_target)
+    return [t for t, d in zip(targets, per_target) if d == best]
 
 
 def fixed_episodes(scenes: list[dict], affordances: list[str], n: int, seed: int) -> list[dict]:

@@ -30,10 +30,10 @@ import numpy as np
 from gymnasium import spaces
 
 from affnav_sb3.benchmark import store
-from affnav_sb3.benchmark.episodes import grid_for, has_start, sample_episode
+from affnav_sb3.benchmark.episodes import grid_for, has_start, nearest_targets, sample_episode
 from affnav_sb3.envs.frames import CacheBackend, LiveBackend, View
 from affnav_sb3.metrics import spl
-from affnav_sb3.perception.detector import DetectorNoise, GroundTruthDetector
+from affnav_sb3.perception.detector import DetectorNoise, GroundTruthDetector, detector_for_scene
 from affnav_sb3.planning import MANIPULATIONS
 from affnav_sb3.world.grid import ACTIONS
 
@@ -86,7 +86,7 @@ class AffordanceNavEnv(gym.Env):
     """Affordance navigation on a mined dataset (see the module docstring).
 
     :param dataset: dataset folder; ``None`` uses (and on first use builds) the default one.
-    :param split: ``"train"`` samples episodes on the fly; ``"val"``/``"test"`` walk the fixed files.
+    :param split: ``"train"`` samples episodes on the fly; ``"val"``, ``"test"`` walk fixed files.
     :param image_size: side of the square RGB observation.
     :param backend: ``"cache"`` (pre-rendered, memory-mapped) or ``"live"`` (pybullet per step).
     :param max_steps: truncation; ``None`` follows the protocol (100, or 200 in living rooms).
@@ -171,16 +171,13 @@ class AffordanceNavEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Discrete(len(ACTIONS))
         self.episode: dict | None = None
+        self._distance_cache: dict[tuple[str, str], np.ndarray] = {}
 
     # ------------------------------------------------------------------ helpers
     def _detector(self, record: dict) -> GroundTruthDetector:
         name = record["scene"]
         if name not in self._detectors:
-            index = {t: k for k, t in enumerate(self.data.tools)}
-            rows = np.full(max(o["id"] for o in record["objects"]) + 1, -1)
-            for o in record["objects"]:
-                rows[o["id"]] = index.get(o["type"], -1)
-            self._detectors[name] = GroundTruthDetector(rows, len(self.data.tools))
+            self._detectors[name] = detector_for_scene(record, self.data.tools)
         return self._detectors[name]
 
     def _observe(self) -> dict:
@@ -229,7 +226,13 @@ class AffordanceNavEnv(gym.Env):
             if aff is None:
                 choices = self._train_choices[name]
                 aff = choices[int(self.np_random.integers(len(choices)))]
-            self.episode = sample_episode(self.data.scenes[name], aff, self.np_random)
+            self.episode = sample_episode(
+                self.data.scenes[name],
+                aff,
+                self.np_random,
+                to_targets=self._distances(name, aff),
+                with_nearest=False,
+            )
         else:
             if not self.episodes:
                 raise ValueError(
@@ -250,6 +253,7 @@ class AffordanceNavEnv(gym.Env):
         self.grid = grid_for(ep["floorplan"])
         x, z, rot, hor = ep["start"]
         self.state = self.grid.state_id(self.grid.position_index(x, z), rot, hor)
+        self._start = self.state
         self.targets = set(ep["target_places"])
         man = MANIPULATIONS.index(ep["manipulation"])
         self._affordance_obs = np.array(
@@ -280,7 +284,12 @@ class AffordanceNavEnv(gym.Env):
             pos = self.grid.decode(self.state)[0]
             if pos in self.targets:
                 success = True
-                reward = REWARD_NEAREST if pos in self.episode["nearest_targets"] else REWARD_OTHER
+                if "nearest_targets" not in self.episode:  # train episodes: E* on demand
+                    self.episode["nearest_targets"] = nearest_targets(
+                        self.grid, self._start, self.episode["target_places"]
+                    )
+                nearest = pos in self.episode["nearest_targets"]
+                reward = REWARD_NEAREST if nearest else REWARD_OTHER
         else:
             self.state = int(self.grid.transitions[self.state, a])
             self.trajectory.append(self.grid.decode(self.state)[0])
@@ -312,11 +321,20 @@ class AffordanceNavEnv(gym.Env):
         return int(np.argmin(np.where(dist[nxt] >= 0, dist[nxt], 1 << 30)))
 
     def _oracle_dist(self) -> np.ndarray:
-        key = (self.episode["scene"], self.episode["affordance"])
-        if getattr(self, "_oracle_key", None) != key:
-            self._oracle_key = key
-            self._oracle_cache = self.grid.distances_to(self.targets)
-        return self._oracle_cache
+        return self._distances(self.episode["scene"], self.episode["affordance"])
+
+    def _distances(self, scene: str, affordance: str) -> np.ndarray:
+        """Movement actions to the nearest target place from every state, LRU-cached."""
+        key = (scene, affordance)
+        cache = self._distance_cache
+        if key in cache:
+            cache[key] = cache.pop(key)  # most recently used last
+        else:
+            if len(cache) >= 256:
+                cache.pop(next(iter(cache)))
+            rec = self.data.scenes[scene]
+            cache[key] = grid_for(rec["floorplan"]).distances_to(rec["targets"][affordance])
+        return cache[key]
 
     def render(self):
         if self.render_mode != "rgb_array":

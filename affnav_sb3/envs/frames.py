@@ -28,7 +28,7 @@ class View:
 class LiveBackend:
     """Renders each state with pybullet; keeps a few scenes open."""
 
-    def __init__(self, size: int, depth: bool = False, max_open: int = 4):
+    def __init__(self, size: int, depth: bool = False, max_open: int = 32):
         self.size, self.depth, self.max_open = size, depth, max_open
         self._scenes: dict[str, object] = {}
 

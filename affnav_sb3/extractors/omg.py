@@ -119,7 +119,8 @@ class FrozenOutputCache:
     ``index_select`` per output. CPU tensors only: on an accelerator the host copy of every
     frame would cost more than it saves, so there the cache is bypassed.
 
-    :param capacity: most frames kept; 0 disables the cache.
+    :param capacity: most frames kept; 0 disables the cache. Each costs its key (the frame's
+        float32 bytes, 48 kB at 64x64) plus the outputs (about 11 kB for the CPU classifier).
     """
 
     def __init__(self, capacity: int) -> None:
@@ -141,13 +142,11 @@ class FrozenOutputCache:
         self._next = 0
         self.hits = self.misses = 0
 
-    def _keys(self, images: th.Tensor) -> list[bytes]:
-        # Frames that were uint8 / 255 (SB3's image preprocessing) are keyed by their 4x smaller
-        # uint8 bytes; anything else (e.g. normalize_images=False) by its exact float bytes.
-        q = (images * 255.0).round_().clamp_(0, 255).to(th.uint8)
-        exact = bool(th.equal(q.to(images.dtype) / 255.0, images))
-        frames = (q if exact else images).flatten(1).numpy()
-        return [row.tobytes() for row in frames]
+    @staticmethod
+    def _keys(images: th.Tensor) -> list[bytes]:
+        # The raw float bytes: exact for any input, and cheaper than quantising to uint8 first
+        # (a copy per frame, no arithmetic), at 4x the key memory.
+        return [row.tobytes() for row in images.flatten(1).numpy()]
 
     def _store(self, keys: list[bytes], outputs: Sequence[th.Tensor]) -> None:
         if not self._buffers:
@@ -347,8 +346,8 @@ class OMGExtractor(BaseFeaturesExtractor):
     :param classifier_width: width of the untrained classifier used when no checkpoint is given.
     :param classifier_seed: its seed.
     :param classifier_cache_size: frames whose frozen-classifier outputs are memoised (see
-        :class:`FrozenOutputCache`); 0 turns the cache off. The default covers a rollout of
-        12 envs x 128 steps (PPO); about 45 MB when full with 64x64 frames.
+        :class:`FrozenOutputCache`); 0 turns the cache off. 1024 is 85 A2C rollouts of 12 envs
+        and about 60 MB when full with 64x64 frames; for PPO, size it to n_envs x n_steps.
     """
 
     def __init__(
@@ -372,7 +371,7 @@ class OMGExtractor(BaseFeaturesExtractor):
         phrase_vectors: np.ndarray | Sequence[Any] | None = None,
         classifier_width: float = CPU_WIDTH,
         classifier_seed: int = 0,
-        classifier_cache_size: int = 2048,
+        classifier_cache_size: int = 1024,
     ) -> None:
         super().__init__(observation_space, features_dim=1)  # the real size is set below
         _check_space(observation_space, rgb_key, affordance_key, detections_key)

@@ -23,12 +23,14 @@ import numpy as np
 import torch as th
 from torch import nn
 
-#: Hidden/output widths of the three GCN layers. ``paper`` is §3.1 (3); ``cpu`` was chosen with
-#: ``benchmarks/bench_extractor.py`` so that A2C with 12 envs trains at >= 1,000 env steps/s on
-#: 2 CPU cores (see that script's output and the report in its docstring).
+#: Hidden/output widths of the three GCN layers. ``paper`` is §3.1 (3). ``cpu`` was chosen with
+#: ``benchmarks/bench_extractor.py`` (A2C, 12 DummyVecEnv envs of a free fake env, 2 torch
+#: threads, graph of 97 nodes, 64x64 frames, CPU classifier): median env steps/s were
+#: 1124 for (64, 64, 32), 1059 for (96, 96, 48) and 979 for (128, 128, 64), against a target of
+#: >= 1,000 with a real env's own cost still to come, so the widest setting with a margin won.
 GCN_PRESETS: dict[str, tuple[int, int, int]] = {
     "paper": (1024, 1024, 512),
-    "cpu": (128, 128, 64),
+    "cpu": (64, 64, 32),
 }
 
 

@@ -64,3 +64,12 @@ class GroundTruthDetector:
             best[row] = n
             out[row] = (1.0, xs.min() / w, ys.min() / h, (xs.max() + 1) / w, (ys.max() + 1) / h)
         return out
+
+
+def detector_for_scene(record: dict, tools: list[str]) -> GroundTruthDetector:
+    """The ground-truth detector of one scene record, with one row per type in ``tools``."""
+    index = {t: k for k, t in enumerate(tools)}
+    rows = np.full(max(o["id"] for o in record["objects"]) + 1, -1)
+    for o in record["objects"]:
+        rows[o["id"]] = index.get(o["type"], -1)
+    return GroundTruthDetector(rows, len(tools))

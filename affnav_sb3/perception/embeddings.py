@@ -174,7 +174,7 @@ class WordVectors:
         return np.zeros(self.dim, dtype=np.float32)
 
     def phrase(self, text: str) -> np.ndarray:
-        """Mean vector of the words of a phrase or CamelCase name (``"heat bread"``, ``"SinkBasin"``).
+        """Mean vector of the words of a phrase or CamelCase name (``"heat bread"``, ``"Sink"``).
 
         The mean is not re-normalised, so a phrase of unit vectors has norm <= 1.
         """

@@ -22,6 +22,8 @@ from affnav_sb3.world.shapes import parts
 CAMERA_HEIGHT = 1.5
 FIELD_OF_VIEW = 90.0
 VISIBILITY_DISTANCE = 1.5
+# Segmentation size for O(p): within 1.5 m even a Pan covers several pixels at 32x32.
+VISIBILITY_RESOLUTION = 32
 ROTATIONS = (0, 90, 180, 270)
 HORIZONS = (-30, 0, 30)
 _PARKED_Z = -20.0  # where bodies wait while held or unused
@@ -355,7 +357,7 @@ class Scene:
         return math.hypot(dx, dy)
 
     def visible_objects(
-        self, x: float, z: float, resolution: int = 48, static: bool = False
+        self, x: float, z: float, resolution: int = VISIBILITY_RESOLUTION, static: bool = False
     ) -> frozenset[int]:
         """O(p): objects in the segmentation from (x, z) at any rotation and horizon, within
         :data:`VISIBILITY_DISTANCE`. Cached until a movable object moves.
