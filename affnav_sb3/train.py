@@ -121,6 +121,35 @@ def latest_checkpoint(run: Path) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
+def resolve_classifier(choice: str, dataset: Path) -> str | None:
+    """``auto`` -> the dataset's checkpoint, trained first if missing; ``none`` -> None."""
+    if choice == "none":
+        return None
+    if choice != "auto":
+        if not Path(choice).is_file():
+            raise UsageError(f"--classifier {choice}: no such file (or use auto, none)")
+        return str(Path(choice).resolve())
+    path = Path(dataset) / "manipulation_classifier.pt"
+    if not path.is_file():
+        from affnav_sb3.perception import train_manipulation
+
+        print(f"training the manipulation classifier once for {dataset} -> {path}")
+        train_manipulation.main(["--dataset", str(dataset), "--out", str(path)])
+    return str(path.resolve())
+
+
+def with_word_vectors(graph, path: Path):
+    """The graph with its node word vectors recomputed from a GloVe text file."""
+    from affnav_sb3.perception.embeddings import load_word_vectors
+
+    if not Path(path).is_file():
+        raise UsageError(f"--word-vectors {path}: no such file")
+    wv = load_word_vectors(path)
+    data = graph.to_dict()
+    data["node_vectors"] = [wv.phrase(n).tolist() for n in graph.node_names]
+    return type(graph).from_dict(data)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -151,6 +180,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("-conf", "--conf-file", type=Path, help="YAML hyperparameter file")
     ap.add_argument("--dataset", type=Path, help="dataset folder (default: the small one)")
     ap.add_argument("--resume", action="store_true", help="continue the latest run")
+    ap.add_argument(
+        "--classifier",
+        default="auto",
+        help="manipulation classifier checkpoint; 'auto' uses (and on first use "
+        "trains) DATASET/manipulation_classifier.pt; 'none' a frozen untrained one",
+    )
+    ap.add_argument(
+        "--word-vectors",
+        type=Path,
+        help="a GloVe text file to use instead of the shipped MiniLM word vectors",
+    )
     ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return ap
 

@@ -12,7 +12,10 @@ It prints
 
 The graph has the size expected of the AffNav dataset (5 manipulations, 32 tool types, 60
 target types, 384-d word vectors) so the numbers transfer. The target that the ``cpu`` preset
-was chosen for: >= 1,000 env steps/s with 2 torch threads.
+was chosen for: >= 1,000 env steps/s with 2 torch threads. On the 2-core development machine
+(``--widths 96,128``, quiet, medians of 4 rounds): OMG cpu (64, 64, 32) 1106 env steps/s,
+(96, 96, 48) 1050, (128, 128, 64) 953, SB3 CombinedExtractor 1813; forward+backward of 60
+observations 23 ms (cpu preset), 310 ms (paper GCN), 428 ms (paper GCN + ResNet-18 x1.0).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 
 
 class DatasetError(ValueError):
