@@ -164,9 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "-tb", "--tensorboard-log", type=Path, help="TensorBoard folder (default: the run folder)"
     )
-    ap.add_argument("--eval-freq", type=int, default=10_000, help="env steps between val evals")
+    ap.add_argument("--eval-freq", type=int, default=100_000, help="env steps between val evals")
     ap.add_argument("--eval-episodes", type=int, default=100, help="val episodes per eval")
-    ap.add_argument("--save-freq", type=int, default=20_000, help="env steps between checkpoints")
+    ap.add_argument("--save-freq", type=int, default=50_000, help="env steps between checkpoints")
     ap.add_argument("--n-envs", type=int, help="parallel envs (default: the config's)")
     ap.add_argument(
         "--vec-env",

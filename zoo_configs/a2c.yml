@@ -4,7 +4,8 @@
 # a2c_omg.py for rl_zoo3), because a YAML policy_kwargs string cannot name a custom class.
 AffNav/AffordanceNav-v0:
   n_envs: 12
-  n_timesteps: !!float 2e5
+  # The cpu budget: about 30 minutes on a 2-core machine at ~700 env-steps/s with evals.
+  n_timesteps: !!float 1e6
   policy: MultiInputPolicy
   learning_rate: !!float 1e-4
   n_steps: 20

@@ -103,14 +103,17 @@ class CacheBackend:
         name = record["scene"]
         if name not in self._open:
             *paths, p_sha = self._paths(name)
-            if not p_sha.is_file():
-                self.build(record)
-            if p_sha.read_text().split() != [_digest(p) for p in paths]:
-                raise DatasetError(
-                    f"frame cache {paths[0]} does not match {p_sha.name}; delete "
-                    f"{self.root} and rerun (frames are rebuilt lazily)"
-                )
-            self._open[name] = tuple(np.load(p, mmap_mode="r") for p in paths)
+            key = str(paths[0].resolve())
+            if key not in _VERIFIED:  # hash once per process; envs then share the memmaps
+                if not p_sha.is_file():
+                    self.build(record)
+                if p_sha.read_text().split() != [_digest(p) for p in paths]:
+                    raise DatasetError(
+                        f"frame cache {paths[0]} does not match {p_sha.name}; delete "
+                        f"{self.root} and rerun (frames are rebuilt lazily)"
+                    )
+                _VERIFIED[key] = tuple(np.load(p, mmap_mode="r") for p in paths)
+            self._open[name] = _VERIFIED[key]
         return self._open[name]
 
     def view(self, record: dict, state: int) -> View:
@@ -119,6 +122,9 @@ class CacheBackend:
 
     def close(self) -> None:
         self._open.clear()
+
+
+_VERIFIED: dict[str, tuple[np.ndarray, ...]] = {}
 
 
 def _digest(path: Path) -> str:
