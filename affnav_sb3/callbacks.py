@@ -14,13 +14,24 @@ from affnav_sb3.metrics import MANIPULATIONS, summarize
 
 
 class AffNavEvalCallback(BaseCallback):
-    """Every ``eval_freq`` calls, run the first ``n_episodes`` val episodes deterministically,
+    """Every ``eval_freq`` calls, run the first ``n_episodes`` val episodes (sampled, seeded),
     log ``eval/success_rate``, ``eval/spl`` and ``eval/sr_<manipulation>``, keep
     ``best_model.zip`` and append to ``evaluations.npz``. Also logs rollout SR/SPL and env-steps/s.
     """
 
-    def __init__(self, eval_env, run: Path, n_episodes: int, eval_freq: int):
+    def __init__(
+        self,
+        eval_env,
+        run: Path,
+        n_episodes: int,
+        eval_freq: int,
+        deterministic: bool = False,
+        seed: int = 0,
+    ):
         super().__init__()
+        # Like SAVN's A3C evaluation, actions are sampled from the policy by default (a greedy
+        # navigation policy often loops without ever choosing Done); seeded, so repeatable.
+        self.deterministic, self.seed = deterministic, seed
         self.eval_env, self.run = eval_env, Path(run)
         self.n_episodes, self.eval_freq = n_episodes, eval_freq
         self.best_sr, self.best_spl, self.best_step = -1.0, 0.0, 0
@@ -61,15 +72,19 @@ class AffNavEvalCallback(BaseCallback):
         return True
 
     def evaluate(self, model) -> dict:
+        import torch as th
+
         env = self.eval_env
         records = []
+        rng_state = th.get_rng_state()
+        th.manual_seed(self.seed)
         for k in range(min(self.n_episodes, len(env.get_attr("episodes")[0]))):
             env.env_method("reset", options={"episode_id": k})
             obs = env.env_method("_observe")[0]
             obs = {key: v[None] for key, v in obs.items()}
             state, done = None, False
             while not done:
-                action, state = model.predict(obs, state=state, deterministic=True)
+                action, state = model.predict(obs, state=state, deterministic=self.deterministic)
                 obs, _, dones, infos = env.step(action)
                 done = bool(dones[0])
             info = infos[0]
@@ -84,6 +99,7 @@ class AffNavEvalCallback(BaseCallback):
                     "episode_id": info["episode_id"],
                 }
             )
+        th.set_rng_state(rng_state)  # evaluation must not shift the training's randomness
         s = summarize(records)
         sr, spl_ = s["all"]["sr"], s["all"]["spl"]
         self.logger.record("eval/success_rate", sr)

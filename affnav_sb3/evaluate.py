@@ -23,14 +23,20 @@ from affnav_sb3.metrics import format_tables, summarize
 class ModelAgent:
     """Any saved SB3 model, whatever the algorithm, with its custom extractor."""
 
-    def __init__(self, path: Path, device: str = "cpu"):
+    def __init__(self, path: Path, device: str = "cpu", deterministic: bool = False, seed: int = 0):
+        import torch as th
+
         from affnav_sb3.train import load_model
 
         self.model = load_model(path, device=device)
         self.state = None
+        self.deterministic = deterministic  # sampled by default, as SAVN's A3C evaluation
+        th.manual_seed(seed)
 
     def act(self, obs, env) -> int:
-        action, self.state = self.model.predict(obs, state=self.state, deterministic=True)
+        action, self.state = self.model.predict(
+            obs, state=self.state, deterministic=self.deterministic
+        )
         return int(action)
 
     def reset(self):
@@ -82,6 +88,7 @@ def evaluate(
     out: Path | None = None,
     video: int = 0,
     seed: int = 0,
+    deterministic: bool = False,
 ) -> dict:
     env = gym.make(
         "AffNav/AffordanceNav-v0",
@@ -90,9 +97,10 @@ def evaluate(
         render_mode="rgb_array" if video else None,
     )
     path = Path(agent_name)
-    agent = (
-        ModelAgent(path) if path.suffix == ".zip" or path.exists() else make_agent(agent_name, seed)
-    )
+    if path.suffix == ".zip" or path.exists():
+        agent = ModelAgent(path, deterministic=deterministic, seed=seed)
+    else:
+        agent = make_agent(agent_name, seed)
     n = (
         len(env.unwrapped.episodes)
         if episodes is None
@@ -125,12 +133,24 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, help="folder for results.json, tables.md and videos")
     ap.add_argument("--video", type=int, default=0, help="write N episode GIFs")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--deterministic",
+        action="store_true",
+        help="greedy actions for a model (default: sampled, seeded)",
+    )
     args = ap.parse_args(argv)
     if args.split not in ("val", "test"):
         sys.exit(f"error: unknown split {args.split!r}; valid: val, test")
     try:
         res = evaluate(
-            args.agent, args.split, args.dataset, args.episodes, args.out, args.video, args.seed
+            args.agent,
+            args.split,
+            args.dataset,
+            args.episodes,
+            args.out,
+            args.video,
+            args.seed,
+            args.deterministic,
         )
     except (ValueError, DatasetError, FileNotFoundError) as e:
         sys.exit(f"error: {e}")

@@ -166,6 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--eval-freq", type=int, default=100_000, help="env steps between val evals")
     ap.add_argument("--eval-episodes", type=int, default=100, help="val episodes per eval")
+    ap.add_argument(
+        "--deterministic-eval",
+        action="store_true",
+        help="greedy actions in evaluation (default: sampled, as SAVN's A3C)",
+    )
     ap.add_argument("--save-freq", type=int, default=50_000, help="env steps between checkpoints")
     ap.add_argument("--n-envs", type=int, help="parallel envs (default: the config's)")
     ap.add_argument(
@@ -215,7 +220,7 @@ def train(args: argparse.Namespace) -> dict:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     import affnav_sb3  # noqa: F401
-    from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback
+    from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
     from affnav_sb3.envs.affordance_nav import default_dataset
     from affnav_sb3.extractors.omg import omg_policy_kwargs
 
@@ -282,15 +287,22 @@ def train(args: argparse.Namespace) -> dict:
         args.env, n_envs=1, seed=args.seed + 1000, env_kwargs={**env_kwargs, "split": "val"}
     )
     evaluator = AffNavEvalCallback(
-        eval_env, run, n_episodes=args.eval_episodes, eval_freq=max(args.eval_freq // n_envs, 1)
+        eval_env,
+        run,
+        n_episodes=args.eval_episodes,
+        eval_freq=max(args.eval_freq // n_envs, 1),
+        deterministic=args.deterministic_eval,
+        seed=args.seed,
     )
     saver = AtomicCheckpointCallback(run / "checkpoints", max(args.save_freq // n_envs, 1))
     t0 = time.time()
     remaining = max(n_timesteps - model.num_timesteps, 0)
+    callbacks = [evaluator, saver]
+    if not args.no_progress:
+        callbacks.append(ProgressBar(n_timesteps))
     model.learn(
         remaining,
-        callback=[evaluator, saver],
-        progress_bar=not args.no_progress,
+        callback=callbacks,
         reset_num_timesteps=ckpt is None,
         tb_log_name="run",
     )

@@ -43,7 +43,7 @@ def _common(tiny, logs, n=256):
     ]
 
 
-@pytest.mark.parametrize("algo", ["a2c", "ppo"])
+@pytest.mark.parametrize("algo", ["a2c", "ppo", "recurrent_ppo"])
 @pytest.mark.parametrize("extractor", ["omg", "rgb", "graph", "affor"])
 def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path):
     from affnav_sb3.evaluate import evaluate
@@ -58,7 +58,7 @@ def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path)
             *_common(tiny_dataset, tmp_path),
             "-params",
             "n_steps:16",
-            *(["batch_size:32"] if algo == "ppo" else []),
+            *(["batch_size:32"] if algo != "a2c" else []),
         ]
     )
     result = train(args)
