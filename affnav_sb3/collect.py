@@ -295,12 +295,35 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--resume", action="store_true", help="continue an interrupted build")
     ap.add_argument("--seed", type=int, default=0, help="dataset seed (variants, episodes)")
     ap.add_argument("--ray", metavar="ADDRESS", help="run scenes on a Ray cluster ('local')")
+    ap.add_argument(
+        "--frames",
+        type=int,
+        nargs="*",
+        metavar="SIZE",
+        help="also pre-render the frame cache of every scene at these image sizes "
+        "(default 64); otherwise the env renders it lazily",
+    )
     args = ap.parse_args(argv)
     if args.preset not in PRESETS:
         sys.exit(f"error: unknown preset {args.preset!r}; valid presets: {', '.join(PRESETS)}")
     out = args.out or DEFAULT_ROOT / args.preset
     collect(args.preset, out, args.workers, args.resume, args.seed, args.ray)
+    if args.frames is not None:
+        render_frames(out, args.frames or [64])
     print(f"dataset written to {out}")
+
+
+def render_frames(root: Path, sizes: list[int]) -> None:
+    """Pre-render (or verify) the cache backend's frames of every scene."""
+    from affnav_sb3.envs.affordance_nav import Dataset
+    from affnav_sb3.envs.frames import CacheBackend
+    from affnav_sb3.perception.detector import detector_for_scene
+
+    data = Dataset.load(root)
+    for size in sizes:
+        cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
+        for rec in tqdm(list(data.scenes.values()), desc=f"frames {size}px", unit="scene"):
+            cache._load(rec)
 
 
 if __name__ == "__main__":

@@ -148,3 +148,12 @@ def test_stove_without_pan_does_not_afford_heat_bread():
         if found:
             break
     assert found > 0
+
+
+def test_ray_runs_the_same_per_scene_task():
+    pytest.importorskip("ray")
+    from affnav_sb3.collect import _run, mine_scene
+
+    task = ("FloorPlan401", 0, "train")
+    (via_ray,) = list(_run([task], 1, "local"))
+    assert via_ray["record"] == mine_scene(task)["record"]

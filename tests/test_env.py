@@ -163,3 +163,29 @@ def test_bad_input_messages(tiny_dataset, tmp_path):
     train = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
     with pytest.raises(ValueError, match="heat bread"):
         train.reset(options={"affordance": "heat bred"})
+
+
+def test_evaluate_command_writes_results_tables_and_video(tiny_dataset, tmp_path):
+    from affnav_sb3.evaluate import main
+
+    main(
+        [
+            "--agent",
+            "oracle",
+            "--split",
+            "val",
+            "--dataset",
+            str(tiny_dataset),
+            "--episodes",
+            "3",
+            "--out",
+            str(tmp_path),
+            "--video",
+            "1",
+        ]
+    )
+    assert (tmp_path / "results.json").is_file() and (tmp_path / "episode_000.gif").is_file()
+    tables = (tmp_path / "tables.md").read_text()
+    assert "L≥5" in tables and "Heat" in tables and "100.0" in tables
+    with pytest.raises(SystemExit, match="valid agents: random, oracle, forward"):
+        main(["--agent", "walker", "--dataset", str(tiny_dataset)])

@@ -82,6 +82,25 @@ class Dataset:
         return cls._loaded[root]
 
 
+_DISTANCES: dict[tuple, np.ndarray] = {}
+_DISTANCES_MAX = 4096  # int16 arrays of a few thousand states: ~25 MB when full
+
+
+def _distances_to_targets(data: Dataset, scene: str, affordance: str) -> np.ndarray:
+    """BFS distances to an affordance's target places, LRU-cached per process (envs of a
+    DummyVecEnv share it), because train resets draw them constantly."""
+    key = (data.root, scene, affordance)
+    if key in _DISTANCES:
+        _DISTANCES[key] = _DISTANCES.pop(key)  # most recently used last
+    else:
+        if len(_DISTANCES) >= _DISTANCES_MAX:
+            _DISTANCES.pop(next(iter(_DISTANCES)))
+        rec = data.scenes[scene]
+        dist = grid_for(rec["floorplan"]).distances_to(rec["targets"][affordance])
+        _DISTANCES[key] = dist.astype(np.int16)
+    return _DISTANCES[key]
+
+
 class AffordanceNavEnv(gym.Env):
     """Affordance navigation on a mined dataset (see the module docstring).
 
@@ -171,7 +190,6 @@ class AffordanceNavEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Discrete(len(ACTIONS))
         self.episode: dict | None = None
-        self._distance_cache: dict[tuple[str, str], np.ndarray] = {}
 
     # ------------------------------------------------------------------ helpers
     def _detector(self, record: dict) -> GroundTruthDetector:
@@ -324,17 +342,8 @@ class AffordanceNavEnv(gym.Env):
         return self._distances(self.episode["scene"], self.episode["affordance"])
 
     def _distances(self, scene: str, affordance: str) -> np.ndarray:
-        """Movement actions to the nearest target place from every state, LRU-cached."""
-        key = (scene, affordance)
-        cache = self._distance_cache
-        if key in cache:
-            cache[key] = cache.pop(key)  # most recently used last
-        else:
-            if len(cache) >= 256:
-                cache.pop(next(iter(cache)))
-            rec = self.data.scenes[scene]
-            cache[key] = grid_for(rec["floorplan"]).distances_to(rec["targets"][affordance])
-        return cache[key]
+        """Movement actions to the nearest target place from every state."""
+        return _distances_to_targets(self.data, scene, affordance)
 
     def render(self):
         if self.render_mode != "rgb_array":
