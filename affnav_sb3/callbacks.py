@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from affnav_sb3.metrics import MANIPULATIONS, summarize
+from affnav_sb3.metrics import MANIPULATIONS, record_from_info, summarize
 
 
 class AffNavEvalCallback(BaseCallback):
@@ -88,17 +88,7 @@ class AffNavEvalCallback(BaseCallback):
                 obs, _, dones, infos = env.step(action)
                 done = bool(dones[0])
             info = infos[0]
-            records.append(
-                {
-                    "success": info["is_success"],
-                    "path_length": info["path_length"],
-                    "shortest_path_length": info["shortest_path_length"],
-                    "manipulation": info["manipulation"],
-                    "affordance": info["affordance"],
-                    "scene": info["scene"],
-                    "episode_id": info["episode_id"],
-                }
-            )
+            records.append(record_from_info(info))
         th.set_rng_state(rng_state)  # evaluation must not shift the training's randomness
         s = summarize(records)
         sr, spl_ = s["all"]["sr"], s["all"]["spl"]

@@ -17,7 +17,7 @@ from tqdm import tqdm
 import affnav_sb3  # noqa: F401  (registers the envs)
 from affnav_sb3.agents import AGENTS, make_agent
 from affnav_sb3.benchmark.store import DatasetError, write_atomic
-from affnav_sb3.metrics import format_tables, summarize
+from affnav_sb3.metrics import format_tables, record_from_info, summarize
 
 
 class ModelAgent:
@@ -58,18 +58,7 @@ def run_episodes(
                 shots.append(env.render())
             obs, _, term, trunc, info = env.step(agent.act(obs, env))
             done = term or trunc
-        records.append(
-            {
-                "success": bool(info["is_success"]),
-                "path_length": info["path_length"],
-                "shortest_path_length": info["shortest_path_length"],
-                "manipulation": info["manipulation"],
-                "affordance": info["affordance"],
-                "scene": info["scene"],
-                "episode_id": info["episode_id"],
-                "spl": info["spl"],
-            }
-        )
+        records.append(record_from_info(info))
         if shots:
             frames.append(shots)
     if frames and out is not None:

@@ -278,3 +278,17 @@ def _markdown(title: str, cols: list[str], body: list[list[str]]) -> str:
     lines.append("|:--|" + "--:|" * len(cols))
     lines += ["| " + " | ".join(r) + " |" for r in body]
     return "\n".join(lines)
+
+
+def record_from_info(info: Mapping) -> dict:
+    """The episode record of an AffordanceNav episode, from the ``info`` of its last step."""
+    return {
+        "success": bool(info["is_success"]),
+        "path_length": int(info["path_length"]),
+        "shortest_path_length": int(info["shortest_path_length"]),
+        "manipulation": info["manipulation"],
+        "affordance": info["affordance"],
+        "scene": info["scene"],
+        "episode_id": int(info["episode_id"]),
+        "spl": float(info["spl"]),
+    }

@@ -1,35 +1,12 @@
-"""rl_zoo3 config (``-conf zoo_configs/ppo_omg.py``): the PPO settings of ``ppo.yml`` plus the
-OMG extractor, which a YAML ``policy_kwargs`` string cannot name.
+"""rl_zoo3 config: the settings of ``ppo.yml`` plus the OMG extractor.
 
-    python -m rl_zoo3.train --algo ppo --env AffNav/AffordanceNav-v0 --gym-packages affnav_sb3 \\
+    python -m rl_zoo3.train --algo ppo --env AffNav/AffordanceNav-v0 --gym-packages affnav_sb3 \
         -conf zoo_configs/ppo_omg.py
 
-The graph comes from the default dataset (``$AFFNAV_HOME/small``, built on first use).
-rl_zoo3 execs this file's text, so it finds ``ppo.yml`` through affnav_sb3, not ``__file__``.
+The graph and the manipulation classifier come from the default dataset (``$AFFNAV_HOME/small``,
+built on first use).
 """
 
-import torch as th
+from affnav_sb3.zoo import zoo_hyperparams
 
-from affnav_sb3.envs.affordance_nav import default_dataset
-from affnav_sb3.extractors.omg import omg_policy_kwargs
-from affnav_sb3.train import ENV_ID, load_hyperparams
-
-_ALGO = "ppo"
-_dataset = default_dataset()
-_base = load_hyperparams(_ALGO, ENV_ID, None)
-_base.pop("policy_kwargs", None)
-
-hyperparams = {
-    ENV_ID: {
-        **_base,
-        "env_kwargs": {"dataset": str(_dataset)},
-        "policy_kwargs": {
-            **omg_policy_kwargs(_dataset / "graph.json"),
-            **(
-                {"optimizer_class": th.optim.Adam, "optimizer_kwargs": {"eps": 1e-5}}
-                if _ALGO == "a2c"
-                else {}
-            ),
-        },
-    }
-}
+hyperparams = zoo_hyperparams("ppo")

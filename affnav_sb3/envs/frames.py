@@ -6,7 +6,6 @@ so its pixels equal the live ones exactly.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from affnav_sb3.benchmark.episodes import grid_for
-from affnav_sb3.benchmark.store import DatasetError, write_atomic
+from affnav_sb3.benchmark.store import DatasetError, sha256_file, write_atomic
 
 
 @dataclass
@@ -97,7 +96,7 @@ class CacheBackend:
             tmp = path.with_name(f".tmp.{path.name}")  # np.save keeps a .npy suffix
             np.save(tmp, arr)
             tmp.replace(path)
-        write_atomic(p_sha, " ".join(_digest(p) for p in paths) + "\n")
+        write_atomic(p_sha, " ".join(sha256_file(p) for p in paths) + "\n")
 
     def _load(self, record: dict) -> tuple[np.ndarray, ...]:
         name = record["scene"]
@@ -107,7 +106,7 @@ class CacheBackend:
             if key not in _VERIFIED:  # hash once per process; envs then share the memmaps
                 if not p_sha.is_file():
                     self.build(record)
-                if p_sha.read_text().split() != [_digest(p) for p in paths]:
+                if p_sha.read_text().split() != [sha256_file(p) for p in paths]:
                     raise DatasetError(
                         f"frame cache {paths[0]} does not match {p_sha.name}; delete "
                         f"{self.root} and rerun (frames are rebuilt lazily)"
@@ -125,11 +124,3 @@ class CacheBackend:
 
 
 _VERIFIED: dict[str, tuple[np.ndarray, ...]] = {}
-
-
-def _digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 22), b""):
-            h.update(chunk)
-    return h.hexdigest()
