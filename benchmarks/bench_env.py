@@ -9,7 +9,7 @@ It prints, each against its target with PASS/FAIL where there is one:
     in this process, warm (every train scene's frame cache built and opened, and a warm-up
     loop run first). Target >= 20,000 steps/s.
 (b) the live backend, ``"AffNav/AffordanceNavLive-v0"`` at 64x64, as registered (every train
-    scene; the backend keeps 4 scenes open, so most resets rebuild a scene), and, to separate
+    scene; the backend keeps up to 32 scenes open), and, to separate
     render cost from scene building, restricted to 4 train scenes that stay open. Target
     >= 1,000 steps/s. Then the cache / live ratio of this run.
 (c) SB3 ``make_vec_env`` with ``--n-envs`` cache-backend envs, ``DummyVecEnv`` vs
@@ -144,7 +144,7 @@ def main() -> None:
     names = env.unwrapped.scene_names
     run_single(env, 200, args.seed + 1)
     live_rate = report_single(
-        f"{LIVE_ID} ({len(names)} train scenes, 4 kept open)",
+        f"{LIVE_ID} ({len(names)} train scenes, up to 32 kept open)",
         args.live_steps,
         run_single(env, args.live_steps, args.seed),
         TARGET_LIVE,
