@@ -140,26 +140,20 @@ def main() -> None:
     env.close()
 
     print("(b) live backend, 64x64")
-    env = gym.make(LIVE_ID, dataset=dataset, split="train")
-    names = env.unwrapped.scene_names
-    run_single(env, 200, args.seed + 1)
-    live_rate = report_single(
-        f"{LIVE_ID} ({len(names)} train scenes, up to 32 kept open)",
-        args.live_steps,
-        run_single(env, args.live_steps, args.seed),
-        TARGET_LIVE,
-    )
-    env.close()
+
+    def live(label: str, scenes: list[str] | None) -> float:
+        env = gym.make(LIVE_ID, dataset=dataset, split="train", scenes=scenes)
+        run_single(env, 200, args.seed + 1)  # opens the scenes
+        rate = report_single(
+            label, args.live_steps, run_single(env, args.live_steps, args.seed), TARGET_LIVE
+        )
+        env.close()
+        return rate
+
+    names = gym.make(LIVE_ID, dataset=dataset, split="train").unwrapped.scene_names
+    live_rate = live(f"{LIVE_ID} ({len(names)} train scenes, up to 32 kept open)", None)
     four = names[:: max(len(names) // 4, 1)][:4]
-    env = gym.make(LIVE_ID, dataset=dataset, split="train", scenes=four)
-    run_single(env, 200, args.seed + 1)  # opens the 4 scenes
-    live4_rate = report_single(
-        f"{LIVE_ID} (scenes={four}, all open)",
-        args.live_steps,
-        run_single(env, args.live_steps, args.seed),
-        TARGET_LIVE,
-    )
-    env.close()
+    live4_rate = live(f"{LIVE_ID} (scenes={four}, all open)", four)
     print(
         f"  ratio cache / live: {cache_rate / live_rate:.1f}x "
         f"(cache / live with 4 open scenes: {cache_rate / live4_rate:.1f}x)"

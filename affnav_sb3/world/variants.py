@@ -53,4 +53,3 @@ def populate(scene: Scene, variant: int) -> None:
             obj.state.temperature = str(rng.choice(temps, p=probs))
         scene.refresh_look(obj.id)
         placed += 1
-    scene.n_small_objects = placed
