@@ -16,7 +16,7 @@ import numpy as np
 
 from affnav_sb3.world.catalog import get_type
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: no PaperTowelRoll in Cabinets (extra_accepts with sources)
 _ROOM_OFFSETS = {"Kitchen": 0, "LivingRoom": 200, "Bedroom": 300, "Bathroom": 400}
 SPLITS = ("train", "val", "test")
 WALL_HEIGHT = 2.5
