@@ -1,5 +1,13 @@
 """Training callbacks: val evaluation with SR/SPL (and per manipulation), model selection by val
-success (paper §4.1), atomic checkpoints, and env-steps/s."""
+success (paper §4.1), atomic checkpoints, and env-steps/s.
+
+Each exists because SB3's own lacks something: :class:`AffNavEvalCallback` runs *fixed* val
+episodes (a stratified subset, through ``VecEnv.set_options``) with SR/SPL per manipulation,
+where ``EvalCallback`` runs whatever episodes the env draws; :class:`AtomicCheckpointCallback`
+writes through a temporary file, so a kill never leaves a truncated zip for ``--resume``;
+:class:`ProgressBar` shows SR and SPL and needs no ``rich``. They work on any env that sets
+``info["is_success"]``; SPL is logged when the env reports it.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +18,21 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from affnav_sb3.benchmark.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, record_from_info, summarize
 
 
 class AffNavEvalCallback(BaseCallback):
-    """Every ``eval_freq`` calls, run the first ``n_episodes`` val episodes (sampled, seeded),
-    log ``eval/success_rate``, ``eval/spl`` and ``eval/sr_<manipulation>``, keep
-    ``best_model.zip`` and append to ``evaluations.npz``. Also logs rollout SR/SPL and env-steps/s.
+    """Every ``eval_freq`` calls (0: never), run a fixed subset of ``n_episodes`` val episodes
+    (sampled, seeded), log ``eval/success_rate``, ``eval/spl`` and ``eval/sr_<manipulation>``,
+    keep ``best_model.zip`` and append to ``evaluations.npz``. Also logs rollout SR/SPL and
+    env-steps/s.
+
+    The subset is :func:`~affnav_sb3.benchmark.episodes.stratified_subset`: every manipulation
+    in proportion and every val scene present, so the best model is not picked on one kitchen.
+
+    :param resume_step: the step of the checkpoint a resumed run continues from; evaluations
+        after it (from the stretch that the kill threw away) are dropped.
     """
 
     def __init__(
@@ -27,6 +43,7 @@ class AffNavEvalCallback(BaseCallback):
         eval_freq: int,
         deterministic: bool = False,
         seed: int = 0,
+        resume_step: int | None = None,
     ):
         super().__init__()
         # Like SAVN's A3C evaluation, actions are sampled from the policy by default (a greedy
@@ -44,9 +61,12 @@ class AffNavEvalCallback(BaseCallback):
             self.history = list(
                 zip(d["timesteps"].tolist(), d["success_rate"].tolist(), d["spl"].tolist())
             )
+            if resume_step is not None:
+                self.history = [h for h in self.history if h[0] <= resume_step]
             if self.history:
                 k = int(np.argmax([h[1] for h in self.history]))
                 self.best_step, self.best_sr, self.best_spl = self.history[k]
+        self._subset: list[int] | None = None
 
     def _on_step(self) -> bool:
         for info, done in zip(self.locals["infos"], self.locals["dones"]):
@@ -57,17 +77,18 @@ class AffNavEvalCallback(BaseCallback):
                 "rollout/success_rate_affnav",
                 float(np.mean([i["is_success"] for i in self._rollout])),
             )
-            self.logger.record("rollout/spl", float(np.mean([i["spl"] for i in self._rollout])))
-            self.logger.record(
-                "rollout/path_length", float(np.mean([i["path_length"] for i in self._rollout]))
-            )
+            for key in ("spl", "path_length"):
+                if all(key in i for i in self._rollout):
+                    self.logger.record(
+                        f"rollout/{key}", float(np.mean([i[key] for i in self._rollout]))
+                    )
             self._rollout.clear()
         if self.n_calls % 50 == 0:
             now = time.time()
             steps = self.num_timesteps - self._steps
             self.logger.record("time/env_steps_per_s", steps / max(now - self._t, 1e-9))
             self._t, self._steps = now, self.num_timesteps
-        if self.n_calls % self.eval_freq == 0:
+        if self.eval_freq and self.n_calls % self.eval_freq == 0:
             self.evaluate(self.model)
         return True
 
@@ -78,10 +99,11 @@ class AffNavEvalCallback(BaseCallback):
         records = []
         rng_state = th.get_rng_state()
         th.manual_seed(self.seed)
-        for k in range(min(self.n_episodes, len(env.get_attr("episodes")[0]))):
-            env.env_method("reset", options={"episode_id": k})
-            obs = env.env_method("_observe")[0]
-            obs = {key: v[None] for key, v in obs.items()}
+        if self._subset is None:
+            self._subset = stratified_subset(env.get_attr("episodes")[0], self.n_episodes)
+        for k in self._subset:
+            env.set_options({"episode_id": k})
+            obs = env.reset()
             state, done = None, False
             while not done:
                 action, state = model.predict(obs, state=state, deterministic=self.deterministic)
@@ -101,7 +123,7 @@ class AffNavEvalCallback(BaseCallback):
         self.history.append((step, sr, spl_))
         if sr > self.best_sr:
             self.best_sr, self.best_spl, self.best_step = sr, spl_, step
-            _save_atomic(model, self.run / "best_model.zip")
+            save_atomic(model, self.run / "best_model.zip")
             print(f"new best val SR {sr:.3f} (SPL {spl_:.3f}) at step {step}")
         t, a, b = zip(*self.history)
         tmp = self.run / ".evaluations.tmp.npz"
@@ -137,11 +159,10 @@ class ProgressBar(BaseCallback):
                 self._done = (self._done + [info])[-200:]
         self.bar.n = self.model.num_timesteps
         if self.n_calls % 20 == 0 and self._done:
-            self.bar.set_postfix(
-                SR=f"{np.mean([i['is_success'] for i in self._done]):.3f}",
-                SPL=f"{np.mean([i['spl'] for i in self._done]):.3f}",
-                refresh=False,
-            )
+            shown = {"SR": f"{np.mean([i['is_success'] for i in self._done]):.3f}"}
+            if all("spl" in i for i in self._done):
+                shown["SPL"] = f"{np.mean([i['spl'] for i in self._done]):.3f}"
+            self.bar.set_postfix(shown, refresh=False)
         self.bar.update(0)
         return True
 
@@ -150,23 +171,25 @@ class ProgressBar(BaseCallback):
 
 
 class AtomicCheckpointCallback(BaseCallback):
-    """Save ``model_<steps>_steps.zip`` every ``save_freq`` calls, via a temporary file."""
+    """Save ``model_<steps>_steps.zip`` every ``save_freq`` calls (0: never), via a temporary
+    file (SB3's ``CheckpointCallback`` writes in place, so a kill can leave a broken zip)."""
 
     def __init__(self, folder: Path, save_freq: int):
         super().__init__()
         self.folder, self.save_freq = Path(folder), save_freq
 
     def _on_step(self) -> bool:
-        if self.n_calls % self.save_freq == 0:
+        if self.save_freq and self.n_calls % self.save_freq == 0:
             self.save(self.model)
         return True
 
     def save(self, model) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        _save_atomic(model, self.folder / f"model_{model.num_timesteps}_steps.zip")
+        save_atomic(model, self.folder / f"model_{model.num_timesteps}_steps.zip")
 
 
-def _save_atomic(model, path: Path) -> None:
+def save_atomic(model, path: Path) -> None:
+    """``model.save(path)`` through a temporary file, so that ``path`` is whole or absent."""
     tmp = path.with_name(f".tmp_{path.name}")
     model.save(tmp)
     os.replace(tmp, path)

@@ -3,12 +3,14 @@
     python -m affnav_sb3.collect --preset small --out ~/.cache/affnav_sb3/small --workers 2
 
 An interrupted build continues with ``--resume``: complete scenes (their hash checks) are kept,
-and the result equals an uninterrupted build byte for byte.
+and the result equals an uninterrupted build byte for byte. A folder built with another preset,
+seed or generator version is refused, never mixed in.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -33,6 +35,107 @@ PRESETS = {
 }
 DEFAULT_ROOT = Path(os.environ.get("AFFNAV_HOME", Path.home() / ".cache" / "affnav_sb3"))
 _PLANNER = None
+
+
+class UsageError(ValueError):
+    """A bad argument or output folder; ``main`` prints it as one ``error:`` line (exit 2)."""
+
+
+def check_args(
+    preset: str, out: Path, workers: int, seed: int, frames: list[int] | None = None
+) -> None:
+    """Validate collect's inputs before any scene is mined.
+
+    :raises UsageError: naming the input and its valid values.
+    """
+    if preset not in PRESETS:
+        raise UsageError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
+    # Variants and episode seeds are derived from the seed; numpy refuses negative ones.
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UsageError(f"--seed {seed!r}: must be an integer >= 0")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise UsageError(f"--workers {workers!r}: must be an integer >= 1")
+    for size in frames or ():
+        if size < 1:
+            raise UsageError(f"--frames {size}: image sizes must be >= 1 pixel (default 64)")
+    out = Path(out).expanduser()
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; give a dataset folder")
+    parent = out
+    while not parent.exists():  # the folder that mkdir will create the dataset in
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"--out {out}: {parent} is a file, not a folder; choose another --out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: {parent} is not writable; choose another --out")
+
+
+def build_settings(preset: str, seed: int) -> dict:
+    """What a dataset folder must have been built with for ``--resume`` to continue it."""
+    return {
+        "preset": preset,
+        "seed": seed,
+        "generator_version": GENERATOR_VERSION,
+        "format_version": store.FORMAT_VERSION,
+    }
+
+
+def check_resumable(out: Path, settings: dict, names: list[str]) -> None:
+    """Refuse to resume into a folder built with other settings: its manifest, graph and
+    episodes would be overwritten, and its scenes hashed into the new manifest.
+
+    :param names: the scenes this build makes.
+    :raises UsageError: naming the folder's settings and the flags given.
+    """
+
+    def flags(s: dict) -> str:
+        return (
+            f"--preset {s.get('preset')} --seed {s.get('seed')} (generator version "
+            f"{s.get('generator_version')}, format {s.get('format_version')})"
+        )
+
+    sources = [_read_settings(out / f) for f in ("manifest.json", store.BUILD_SETTINGS)]
+    for found in filter(None, sources):
+        differ = [k for k, v in settings.items() if k in found and found[k] != v]
+        if not differ:
+            continue
+        if {"generator_version", "format_version"} & set(differ):
+            fix = f"another version's build cannot be resumed; choose another --out or delete {out}"
+        else:
+            fix = "resume it with the folder's flags, or choose another --out"
+        raise UsageError(
+            f"{out} was built with {flags(found)}, this run has {flags(settings)}; {fix}"
+        )
+    on_disk = sorted(
+        p.parent.name for p in (out / "scenes").glob("*/scene.json") if p.parent.name[0] != "."
+    )
+    wanted = set(names)
+    foreign = [n for n in on_disk if n not in wanted]
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise UsageError(
+            f"{out} holds scene {foreign[0]}{more}, which {flags(settings)} does not build; "
+            "resume it with the flags it was built with, or choose another --out"
+        )
+    if not on_disk and not any((out / f).exists() for f in ("manifest.json", store.BUILD_SETTINGS)):
+        raise UsageError(
+            f"--resume: {out} is not empty but holds no dataset build (no manifest.json, "
+            f"{store.BUILD_SETTINGS} or scenes); choose an empty or new --out"
+        )
+
+
+def _read_settings(path: Path) -> dict | None:
+    """The settings keys of a manifest or build file; None when it is absent or unreadable (a
+    corrupt manifest is what ``--resume`` rewrites)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict):
+        return None
+    return {
+        k: data[k] for k in ("preset", "seed", "generator_version", "format_version") if k in data
+    }
 
 
 def preset_scenes(preset: str, seed: int = 0) -> list[tuple[str, int, str]]:
@@ -122,11 +225,8 @@ def build_graph(train: list[dict], affordances: list[str], pairs: dict[str, list
             if t in targets:
                 for tool in ok:
                     inter[targets.index(t), tools.index(tool)] = 1
-    wv = load_word_vectors()
-    names = [*MANIPULATIONS, *tools, *targets]
-    vectors = np.stack([wv.phrase(n) for n in names])
     return OMGraph.from_counts(
-        MANIPULATIONS, tools, targets, counts, totals, inter, node_vectors=vectors
+        MANIPULATIONS, tools, targets, counts, totals, inter, word_vectors=load_word_vectors()
     )
 
 
@@ -139,17 +239,26 @@ def collect(
     ray_address: str | None = None,
     quiet: bool = False,
 ) -> dict:
-    """Build (or resume) a dataset and return its summary."""
+    """Build (or resume) a dataset and return its summary.
+
+    :raises UsageError: for a bad argument, or an ``out`` that is not empty (without ``resume``)
+        or was built with other settings.
+    """
     t0 = time.time()
     out = Path(out).expanduser()
+    check_args(preset, out, workers, seed)
     tasks = preset_scenes(preset, seed)
-    if out.exists() and any(out.iterdir()) and not resume:
-        raise SystemExit(
-            f"error: {out} is not empty; pass --resume to continue a build there, "
-            "or choose another --out"
-        )
-    out.mkdir(parents=True, exist_ok=True)
     names = [f"{fp}_{v}" for fp, v, _ in tasks]
+    settings = build_settings(preset, seed)
+    if out.exists() and any(out.iterdir()):
+        if not resume:
+            raise UsageError(
+                f"{out} is not empty; pass --resume to continue a build there, "
+                "or choose another --out"
+            )
+        check_resumable(out, settings, names)
+    out.mkdir(parents=True, exist_ok=True)
+    store.write_atomic(out / store.BUILD_SETTINGS, store.dumps(settings) + "\n")
     todo = [t for t, n in zip(tasks, names) if not store.scene_complete(out, n)]
     planner_calls = planner_hits = 0
     bar = tqdm(
@@ -304,12 +413,16 @@ def main(argv: list[str] | None = None) -> None:
         "(default 64); otherwise the env renders it lazily",
     )
     args = ap.parse_args(argv)
-    if args.preset not in PRESETS:
-        sys.exit(f"error: unknown preset {args.preset!r}; valid presets: {', '.join(PRESETS)}")
     out = args.out or DEFAULT_ROOT / args.preset
-    collect(args.preset, out, args.workers, args.resume, args.seed, args.ray)
-    if args.frames is not None:
-        render_frames(out, args.frames or [64])
+    try:
+        # Everything is checked before the build, which takes minutes to hours.
+        check_args(args.preset, out, args.workers, args.seed, args.frames)
+        collect(args.preset, out, args.workers, args.resume, args.seed, args.ray)
+        if args.frames is not None:
+            render_frames(out, args.frames or [64])
+    except (UsageError, store.DatasetError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
     print(f"dataset written to {out}")
 
 

@@ -18,17 +18,38 @@ import affnav_sb3  # noqa: F401  (registers the envs)
 from affnav_sb3.agents import AGENTS, make_agent
 from affnav_sb3.benchmark.store import DatasetError, write_atomic
 from affnav_sb3.metrics import format_tables, record_from_info, summarize
+from affnav_sb3.models import UsageError
 
 
 class ModelAgent:
-    """Any saved SB3 model, whatever the algorithm, with its custom extractor."""
+    """Any saved SB3 model, whatever the algorithm, with its custom extractor.
 
-    def __init__(self, path: Path, device: str = "cpu", deterministic: bool = False, seed: int = 0):
+    It refuses a dataset whose graph, affordance list or observation space differs from the
+    model's, and reads the offline frozen features of that dataset when the extractor has any.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        device: str = "cpu",
+        deterministic: bool = False,
+        seed: int = 0,
+        env=None,
+        features: bool = True,
+    ):
         import torch as th
 
-        from affnav_sb3.train import load_model
+        from affnav_sb3.models import check_dataset, load_model
 
         self.model = load_model(path, device=device)
+        if env is not None:
+            base = env.unwrapped
+            check_dataset(self.model, base.data.root, env.observation_space)
+            extractor = self.model.policy.features_extractor
+            if features and hasattr(extractor, "attach_feature_table"):
+                from affnav_sb3.features import attach
+
+                attach(extractor, base.data.root, base.size)
         self.state = None
         self.deterministic = deterministic  # sampled by default, as SAVN's A3C evaluation
         th.manual_seed(seed)
@@ -58,6 +79,8 @@ def run_episodes(
                 shots.append(env.render())
             obs, _, term, trunc, info = env.step(agent.act(obs, env))
             done = term or trunc
+        if k < video:
+            shots.append(env.render())  # where the agent said Done (or ran out of steps)
         records.append(record_from_info(info))
         if shots:
             frames.append(shots)
@@ -65,7 +88,8 @@ def run_episodes(
         import imageio.v2 as imageio
 
         for k, shots in enumerate(frames):
-            imageio.mimsave(out / f"episode_{k:03d}.gif", shots, duration=1 / 4)
+            # imageio's GIF writer reads duration in milliseconds; loop=0 loops forever.
+            imageio.mimsave(out / f"episode_{k:03d}.gif", shots, duration=250, loop=0)
     return records
 
 
@@ -87,7 +111,7 @@ def evaluate(
     )
     path = Path(agent_name)
     if path.suffix == ".zip" or path.exists():
-        agent = ModelAgent(path, deterministic=deterministic, seed=seed)
+        agent = ModelAgent(path, deterministic=deterministic, seed=seed, env=env)
     else:
         agent = make_agent(agent_name, seed)
     n = (
@@ -130,6 +154,10 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.split not in ("val", "test"):
         sys.exit(f"error: unknown split {args.split!r}; valid: val, test")
+    if args.video < 0 or (args.episodes is not None and args.episodes < 1):
+        sys.exit("error: --video must be >= 0 and --episodes >= 1")
+    if args.video and args.out is None:
+        sys.exit("error: --video needs --out, the folder the GIFs are written to")
     try:
         res = evaluate(
             args.agent,
@@ -141,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
             args.seed,
             args.deterministic,
         )
-    except (ValueError, DatasetError, FileNotFoundError) as e:
+    except (ValueError, DatasetError, FileNotFoundError, UsageError) as e:
         sys.exit(f"error: {e}")
     print(res["tables"])
     if args.out:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import logging
 import os
 import re
 import sys
@@ -18,53 +19,25 @@ from pathlib import Path
 
 import yaml
 
-ALGOS = ("a2c", "ppo", "recurrent_ppo")  # recurrent_ppo needs sb3-contrib (the zoo extra)
+from affnav_sb3.benchmark.store import DatasetError, write_atomic
+from affnav_sb3.callbacks import save_atomic as _save_atomic
+from affnav_sb3.models import ALGOS, UsageError, algo_class, load_model
+
+__all__ = ["ALGOS", "UsageError", "build_parser", "load_model", "main", "train"]
+
 POLICIES = {
     "a2c": "MultiInputPolicy",
     "ppo": "MultiInputPolicy",
     "recurrent_ppo": "MultiInputLstmPolicy",
 }
+#: ``--extractor`` -> the paper's ablation (Table 3) of the OMG extractor.
 EXTRACTORS = {"omg": "all", "rgb": "rgb", "graph": "graph", "affor": "affor"}
 ENV_ID = "AffNav/AffordanceNav-v0"
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
-
-
-class UsageError(Exception):
-    """A bad flag or file; printed as one line, without a traceback."""
-
-
-def _algo_class(name: str):
-    from stable_baselines3 import A2C, PPO
-
-    if name == "recurrent_ppo":
-        try:
-            from sb3_contrib import RecurrentPPO
-        except ImportError:
-            raise UsageError(
-                "--algo recurrent_ppo needs sb3-contrib: pip install 'affnav-sb3[zoo]'"
-            ) from None
-        return RecurrentPPO
-    return {"a2c": A2C, "ppo": PPO}[name]
-
-
-def load_model(path: Path, device: str = "cpu"):
-    """Load a saved model whatever its algorithm (read from the zip's data)."""
-    import zipfile
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no model at {path}")
-    with zipfile.ZipFile(path) as z:
-        data = json.loads(z.read("data"))
-    cls_name = data.get("policy_class", {}).get(":serialized:", "")
-    for algo in ALGOS:
-        try:
-            return _algo_class(algo).load(path, device=device)
-        except UsageError:
-            continue
-        except Exception:  # noqa: BLE001 - a model of another algorithm; try the next one
-            continue
-    raise ValueError(f"{path} is not an A2C or PPO model ({cls_name[:40]})")
+#: The shipped default hyperparameters (package data, so that a wheel install has them).
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+#: Checkpoints of the two frozen networks that ``auto`` trains once per dataset.
+FROZEN_FILES = {"classifier": "manipulation_classifier.pt", "encoder": "visual_encoder.pt"}
+FROZEN_KWARGS = ("classifier_path", "encoder_path")
 
 
 def parse_params(items: list[str]) -> dict:
@@ -121,20 +94,34 @@ def latest_checkpoint(run: Path) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
-def resolve_classifier(choice: str, dataset: Path) -> str | None:
-    """``auto`` -> the dataset's checkpoint, trained first if missing; ``none`` -> None."""
+def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True) -> str | None:
+    """A frozen network's checkpoint for ``--classifier`` / ``--encoder``.
+
+    ``auto`` -> the dataset's checkpoint, trained once (under a lock, so that parallel runs
+    train it once); ``none`` -> None (an untrained network, the explicit ablation); else a path.
+
+    :param which: ``"classifier"`` (the manipulation classifier) or ``"encoder"`` (the generic
+        visual encoder).
+    """
     if choice == "none":
         return None
     if choice != "auto":
         if not Path(choice).is_file():
-            raise UsageError(f"--classifier {choice}: no such file (or use auto, none)")
+            raise UsageError(f"--{which} {choice}: no such file (or use auto, none)")
         return str(Path(choice).resolve())
-    path = Path(dataset) / "manipulation_classifier.pt"
+    path = Path(dataset) / FROZEN_FILES[which]
     if not path.is_file():
-        from affnav_sb3.perception import train_manipulation
+        import fcntl
 
-        print(f"training the manipulation classifier once for {dataset} -> {path}")
-        train_manipulation.main(["--dataset", str(dataset), "--out", str(path)])
+        from affnav_sb3.perception import train_encoder, train_manipulation
+
+        with open(path.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not path.is_file():
+                cli = train_manipulation if which == "classifier" else train_encoder
+                print(f"training the {which} once for {dataset} -> {path}")
+                flags = [] if progress else ["--no-progress"]
+                cli.main(["--dataset", str(dataset), "--out", str(path), *flags])
     return str(path.resolve())
 
 
@@ -150,6 +137,88 @@ def with_word_vectors(graph, path: Path):
     return type(graph).from_dict(data)
 
 
+def extractor_setup(
+    dataset: Path,
+    extractor: str = "omg",
+    classifier: str = "auto",
+    encoder: str = "auto",
+    rgb_branch: str = "encoder",
+    word_vectors: Path | None = None,
+    progress: bool = True,
+) -> tuple[dict, dict]:
+    """The policy kwargs of ``--extractor`` on a dataset, and their record for ``config.yml``.
+
+    Both entry points (this command and rl_zoo3 through :mod:`affnav_sb3.zoo`) build their
+    model here, so they train the same thing.
+    """
+    from affnav_sb3.extractors.omg import RGB_BRANCHES, omg_policy_kwargs
+    from affnav_sb3.graph import OMGraph
+
+    if extractor not in EXTRACTORS:
+        raise UsageError(f"unknown --extractor {extractor!r}; valid: {', '.join(EXTRACTORS)}")
+    if rgb_branch not in RGB_BRANCHES:
+        raise UsageError(f"unknown --rgb-branch {rgb_branch!r}; valid: {', '.join(RGB_BRANCHES)}")
+    graph = OMGraph.load(Path(dataset) / "graph.json")
+    if word_vectors is not None:
+        graph = with_word_vectors(graph, word_vectors)
+    ablation = EXTRACTORS[extractor]
+    # Only the networks that a branch reads are trained and recorded.
+    needs_classifier = ablation != "rgb" or rgb_branch == "classifier"
+    clf = resolve_frozen("classifier", classifier, dataset, progress) if needs_classifier else None
+    enc = resolve_frozen("encoder", encoder, dataset, progress) if rgb_branch == "encoder" else None
+    kwargs = omg_policy_kwargs(
+        graph, classifier_path=clf, ablation=ablation, encoder_path=enc, rgb_branch=rgb_branch
+    )
+    ek = kwargs["features_extractor_kwargs"]
+    record = {
+        "class": "OMGExtractor",
+        "kwargs": {
+            **{
+                k: v for k, v in ek.items() if k not in ("graph", "classifier_path", "encoder_path")
+            },
+            "graph_sha256": graph.sha256,
+            "word_vectors": str(word_vectors) if word_vectors else "shipped MiniLM table",
+            "classifier": _frozen_record(classifier, ek["classifier_path"], needs_classifier),
+            "encoder": _frozen_record(encoder, ek["encoder_path"], rgb_branch == "encoder"),
+        },
+    }
+    return kwargs, record
+
+
+def _frozen_record(choice: str, spec: dict | None, used: bool) -> dict | str:
+    if not used:
+        return "not used"
+    if spec is None:
+        return {"choice": "none (untrained, seeded)"}
+    return {"choice": choice, "path": spec["path"], "sha256": spec["sha256"]}
+
+
+def _git_commit() -> str | None:
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def _positive(flag: str, value: int | None) -> None:
+    if value is not None and value < 1:
+        raise UsageError(f"{flag} {value}: must be >= 1")
+
+
+def _every(flag: str, value: int) -> int | None:
+    """rl_zoo3's convention: a frequency of -1 (or any value <= 0) disables the feature."""
+    return value if value > 0 else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -157,21 +226,46 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--algo", default="a2c", help=f"one of {', '.join(ALGOS)}")
     ap.add_argument("--env", default=ENV_ID, help="registered env id")
     ap.add_argument("--env-kwargs", nargs="*", default=[], help="key:value env arguments")
+    ap.add_argument(
+        "--eval-env-kwargs",
+        nargs="*",
+        help="key:value arguments of the val env (default: those of --env-kwargs)",
+    )
     ap.add_argument("--extractor", default="omg", help=f"one of {', '.join(EXTRACTORS)}")
+    ap.add_argument(
+        "--rgb-branch",
+        default="encoder",
+        help="the RGB branch's input: encoder (the generic frozen encoder, the paper's "
+        "BASELINE), classifier (the manipulation classifier's map) or cnn (trainable)",
+    )
     ap.add_argument("-n", "--n-timesteps", type=int, help="env steps (default: the config's)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--seed", type=int, default=0, help="rl_zoo3 draws a random seed; we default to 0"
+    )
     ap.add_argument("-f", "--log-folder", type=Path, default=Path("logs"))
     ap.add_argument(
         "-tb", "--tensorboard-log", type=Path, help="TensorBoard folder (default: the run folder)"
     )
-    ap.add_argument("--eval-freq", type=int, default=100_000, help="env steps between val evals")
-    ap.add_argument("--eval-episodes", type=int, default=100, help="val episodes per eval")
+    ap.add_argument(
+        "--eval-freq", type=int, default=100_000, help="env steps between val evals; -1: none"
+    )
+    ap.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=200,
+        help="val episodes per eval: a fixed subset stratified by manipulation and scene",
+    )
     ap.add_argument(
         "--deterministic-eval",
         action="store_true",
         help="greedy actions in evaluation (default: sampled, as SAVN's A3C)",
     )
-    ap.add_argument("--save-freq", type=int, default=50_000, help="env steps between checkpoints")
+    ap.add_argument(
+        "--save-freq", type=int, default=50_000, help="env steps between checkpoints; -1: none"
+    )
+    ap.add_argument(
+        "--log-interval", type=int, default=-1, help="updates between logs (-1: the algorithm's)"
+    )
     ap.add_argument("--n-envs", type=int, help="parallel envs (default: the config's)")
     ap.add_argument(
         "--vec-env",
@@ -180,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="dummy measured faster on 2 cores",
     )
     ap.add_argument("--num-threads", type=int, default=2, help="torch threads")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N, mps or auto")
     ap.add_argument("-params", "--hyperparams", nargs="*", default=[], help="key:value overrides")
     ap.add_argument("-conf", "--conf-file", type=Path, help="YAML hyperparameter file")
     ap.add_argument("--dataset", type=Path, help="dataset folder (default: the small one)")
@@ -188,19 +282,48 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--classifier",
         default="auto",
-        help="manipulation classifier checkpoint; 'auto' uses (and on first use "
-        "trains) DATASET/manipulation_classifier.pt; 'none' a frozen untrained one",
+        help="manipulation classifier checkpoint; 'auto' uses (and on first use trains) "
+        "DATASET/manipulation_classifier.pt; 'none' an untrained one (an ablation)",
+    )
+    ap.add_argument(
+        "--encoder",
+        default="auto",
+        help="generic visual encoder checkpoint; 'auto' uses (and on first use trains) "
+        "DATASET/visual_encoder.pt; 'none' an untrained one (an ablation)",
+    )
+    ap.add_argument(
+        "--features",
+        default="table",
+        choices=("table", "live"),
+        help="frozen outputs from the offline feature table (built once) or computed live",
     )
     ap.add_argument(
         "--word-vectors",
         type=Path,
         help="a GloVe text file to use instead of the shipped MiniLM word vectors",
     )
+    ap.add_argument(
+        "-P", "--progress", action="store_true", help="show the progress bar (default: on a tty)"
+    )
     ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return ap
 
 
-def train(args: argparse.Namespace) -> dict:
+def _check_device(device: str) -> None:
+    import torch as th
+
+    try:
+        dev = th.device("cpu" if device == "auto" else device)
+    except RuntimeError:
+        raise UsageError(
+            f"unknown --device {device!r}; valid: cpu, cuda, cuda:N, mps, auto"
+        ) from None
+    if dev.type == "cuda" and not th.cuda.is_available():
+        raise UsageError(f"--device {device}: CUDA is not available here; use cpu")
+
+
+def validate(args: argparse.Namespace) -> None:
+    """Every check that needs no dataset, before any expensive work."""
     if args.algo not in ALGOS:
         raise UsageError(f"unknown --algo {args.algo!r}; valid: {', '.join(ALGOS)}")
     if args.extractor not in EXTRACTORS:
@@ -210,19 +333,44 @@ def train(args: argparse.Namespace) -> dict:
             f"unknown --env {args.env!r}; affnav_sb3 registers "
             f"{', '.join(__import__('affnav_sb3').ENV_IDS)}"
         )
+    for flag, value in (
+        ("-n", args.n_timesteps),
+        ("--n-envs", args.n_envs),
+        ("--num-threads", args.num_threads),
+        ("--eval-episodes", args.eval_episodes),
+    ):
+        _positive(flag, value)
+    _check_device(args.device)
     if args.dataset is not None and not (args.dataset / "manifest.json").is_file():
         raise UsageError(
             f"no dataset at {args.dataset}; build one with: python -m "
             f"affnav_sb3.collect --preset small --out {args.dataset}"
         )
+    try:
+        args.log_folder.mkdir(parents=True, exist_ok=True)
+        probe = args.log_folder / f".write_test_{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise UsageError(f"-f {args.log_folder}: not a writable folder ({e.strerror})") from None
+
+
+def _show_progress(args: argparse.Namespace) -> bool:
+    if args.no_progress:
+        return False
+    return args.progress or sys.stderr.isatty()
+
+
+def train(args: argparse.Namespace) -> dict:
+    validate(args)
     import torch as th
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    import affnav_sb3  # noqa: F401
+    import affnav_sb3
     from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
     from affnav_sb3.envs.affordance_nav import default_dataset
-    from affnav_sb3.extractors.omg import omg_policy_kwargs
+    from affnav_sb3.models import check_dataset, dataset_identity, stamp
 
     th.set_num_threads(args.num_threads)
     hp = load_hyperparams(args.algo, args.env, args.conf_file)
@@ -236,26 +384,47 @@ def train(args: argparse.Namespace) -> dict:
         policy = POLICIES["recurrent_ppo"]
     extra = hp.pop("policy_kwargs", "{}")
     extra = eval(extra, {"th": th, "nn": th.nn}) if isinstance(extra, str) else dict(extra)  # noqa: S307 - rl-zoo semantics
-    dataset = args.dataset or default_dataset()
-    env_kwargs = {"dataset": str(dataset), **parse_params(args.env_kwargs)}
+    env_kwargs = parse_params(args.env_kwargs)
+    eval_kwargs = env_kwargs if args.eval_env_kwargs is None else parse_params(args.eval_env_kwargs)
+    progress = _show_progress(args)
+    dataset = Path(args.dataset or default_dataset())
+    env_kwargs = {"dataset": str(dataset), **env_kwargs}
+    eval_kwargs = {"dataset": str(dataset), **eval_kwargs}
     run = next_run_dir(args.log_folder, args.algo, args.env, args.resume)
+    ckpt = latest_checkpoint(run) if args.resume else None
+    if args.resume and ckpt is None:
+        raise UsageError(f"--resume: {run} has no checkpoint to continue from")
+    kwargs, extractor_record = extractor_setup(
+        dataset,
+        args.extractor,
+        args.classifier,
+        args.encoder,
+        args.rgb_branch,
+        args.word_vectors,
+        progress,
+    )
+    policy_kwargs = {**kwargs, **extra}
     run.mkdir(parents=True, exist_ok=True)
-    policy_kwargs = {
-        **omg_policy_kwargs(dataset / "graph.json", ablation=EXTRACTORS[args.extractor]),
-        **extra,
-    }
     config = {
         "algo": args.algo,
         "env": args.env,
         "extractor": args.extractor,
+        "extractor_config": extractor_record,
+        "features": args.features,
         "n_envs": n_envs,
         "n_timesteps": n_timesteps,
         "seed": args.seed,
         "env_kwargs": env_kwargs,
+        "eval_env_kwargs": eval_kwargs,
+        "eval_episodes": args.eval_episodes,
+        "deterministic_eval": args.deterministic_eval,
         "hyperparams": hp,
-        "dataset": str(dataset),
+        **dataset_identity(dataset),
+        "package_version": affnav_sb3.__version__,
+        "git_commit": _git_commit(),
     }
-    (run / "config.yml").write_text(yaml.safe_dump(config, sort_keys=True))
+    if ckpt is None:  # a resumed run keeps the config it was started with
+        write_atomic(run / "config.yml", yaml.safe_dump(config, sort_keys=True))
     vec_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
     env = make_vec_env(
         args.env,
@@ -265,12 +434,10 @@ def train(args: argparse.Namespace) -> dict:
         env_kwargs={**env_kwargs, "split": "train"},
     )
     tb = str(args.tensorboard_log or run / "tb")
-    algo_cls = _algo_class(args.algo)
-    ckpt = latest_checkpoint(run) if args.resume else None
-    if args.resume and ckpt is None:
-        raise UsageError(f"--resume: {run} has no checkpoint to continue from")
+    algo_cls = algo_class(args.algo)
     if ckpt is not None:
         model = algo_cls.load(ckpt, env=env, device=args.device, tensorboard_log=tb)
+        check_dataset(model, dataset, env.observation_space)
         print(f"resuming {run} from {ckpt.name} at step {model.num_timesteps}")
     else:
         model = algo_cls(
@@ -283,32 +450,46 @@ def train(args: argparse.Namespace) -> dict:
             verbose=0,
             **hp,
         )
+        stamp(model, dataset, algo=args.algo, extractor=args.extractor)
+    if args.features == "table":
+        from affnav_sb3.features import attach
+
+        attach(model.policy.features_extractor, dataset, env.observation_space["rgb"].shape[-1])
     eval_env = make_vec_env(
-        args.env, n_envs=1, seed=args.seed + 1000, env_kwargs={**env_kwargs, "split": "val"}
+        args.env, n_envs=1, seed=args.seed + 1000, env_kwargs={**eval_kwargs, "split": "val"}
     )
+    callbacks = []
     evaluator = AffNavEvalCallback(
         eval_env,
         run,
         n_episodes=args.eval_episodes,
-        eval_freq=max(args.eval_freq // n_envs, 1),
+        eval_freq=max(args.eval_freq // n_envs, 1) if _every("", args.eval_freq) else 0,
         deterministic=args.deterministic_eval,
         seed=args.seed,
+        resume_step=model.num_timesteps if ckpt is not None else None,
     )
-    saver = AtomicCheckpointCallback(run / "checkpoints", max(args.save_freq // n_envs, 1))
+    callbacks.append(evaluator)
+    saver = AtomicCheckpointCallback(
+        run / "checkpoints",
+        max(args.save_freq // n_envs, 1) if _every("", args.save_freq) else 0,
+    )
+    callbacks.append(saver)
+    if progress:
+        callbacks.append(ProgressBar(n_timesteps))
     t0 = time.time()
     remaining = max(n_timesteps - model.num_timesteps, 0)
-    callbacks = [evaluator, saver]
-    if not args.no_progress:
-        callbacks.append(ProgressBar(n_timesteps))
+    learn_kwargs = {} if args.log_interval <= 0 else {"log_interval": args.log_interval}
     model.learn(
         remaining,
         callback=callbacks,
         reset_num_timesteps=ckpt is None,
         tb_log_name="run",
+        **learn_kwargs,
     )
     saver.save(model)
-    evaluator.evaluate(model)  # the final model is a candidate too
-    model.save(run / "final_model.zip")
+    if not evaluator.history or evaluator.history[-1][0] != model.num_timesteps:
+        evaluator.evaluate(model)  # the final model is a candidate too
+    _save_atomic(model, run / "final_model.zip")
     result = {
         "run": str(run),
         "best_step": evaluator.best_step,
@@ -317,7 +498,7 @@ def train(args: argparse.Namespace) -> dict:
         "wall_s": time.time() - t0,
         "timesteps": model.num_timesteps,
     }
-    (run / "result.json").write_text(json.dumps(result, indent=1))
+    write_atomic(run / "result.json", json.dumps(result, indent=1))
     print(
         f"best val SR {evaluator.best_sr:.3f}, SPL {evaluator.best_spl:.3f} at step "
         f"{evaluator.best_step}"
@@ -333,11 +514,12 @@ def train(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = build_parser().parse_args(argv)
     try:
         train(args)
-    except (UsageError, ValueError, FileNotFoundError) as e:
-        sys.exit(f"error: {e}")
+    except (UsageError, ValueError, FileNotFoundError, DatasetError) as e:
+        sys.exit(f"error: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
 
 
 if __name__ == "__main__":

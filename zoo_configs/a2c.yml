@@ -4,7 +4,7 @@
 # a2c_omg.py for rl_zoo3), because a YAML policy_kwargs string cannot name a custom class.
 AffNav/AffordanceNav-v0:
   n_envs: 12
-  # The cpu budget: about 30 minutes on a 2-core machine at ~700 env-steps/s with evals.
+  # The cpu budget: 1M steps (the paper trains far longer; see README for the measured time).
   n_timesteps: !!float 1e6
   policy: MultiInputPolicy
   learning_rate: !!float 1e-4

@@ -92,3 +92,36 @@ def fixed_episodes(scenes: list[dict], affordances: list[str], n: int, seed: int
         scene = offering[aff][int(rng.integers(len(offering[aff])))]
         out.append(sample_episode(scene, aff, rng, episode_id=k))
     return out
+
+
+def stratified_subset(episodes: list[dict], n: int) -> list[int]:
+    """Indices of ``n`` fixed episodes with every manipulation in proportion and every scene
+    present: for model selection during training, where the whole file costs too much time.
+
+    Manipulations get largest-remainder shares of ``n``; within one, scenes take turns, each
+    contributing its episodes in file order. Deterministic, with no randomness to seed.
+
+    :param episodes: the episode records of one split, in file order.
+    :param n: how many to pick; all of them when ``n >= len(episodes)``.
+    """
+    if n >= len(episodes):
+        return list(range(len(episodes)))
+    by_manip: dict[str, dict[str, list[int]]] = {}
+    for k, ep in enumerate(episodes):
+        by_manip.setdefault(ep["manipulation"], {}).setdefault(ep["scene"], []).append(k)
+    total = len(episodes)
+    sizes = {m: sum(map(len, s.values())) for m, s in by_manip.items()}
+    quota = {m: n * c // total for m, c in sizes.items()}
+    rest = sorted(sizes, key=lambda m: (-(n * sizes[m] % total), m))
+    for m in rest[: n - sum(quota.values())]:
+        quota[m] += 1
+    picked: list[int] = []
+    for m, scenes in by_manip.items():
+        queues = [list(v) for _, v in sorted(scenes.items())]
+        take: list[int] = []
+        while len(take) < quota[m]:
+            for q in queues:
+                if q and len(take) < quota[m]:
+                    take.append(q.pop(0))
+        picked += take
+    return sorted(picked)

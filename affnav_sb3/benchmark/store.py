@@ -2,6 +2,7 @@
 
 ```
 DIR/manifest.json            format and generator versions, seed, preset, file hashes
+DIR/build.json               the settings of the build in progress (what --resume checks)
 DIR/affordances.json         the affordance list and its counts per manipulation
 DIR/graph.json               the OMG relations (loadable without the dataset)
 DIR/scenes/<scene>/scene.json
@@ -14,18 +15,52 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
+
+#: Written before the first scene, so that ``collect --resume`` can refuse other settings even
+#: before a manifest exists. Not hashed: it says how the folder is built, not what it holds.
+BUILD_SETTINGS = "build.json"
+
+#: The files that ``envs.affordance_nav.Dataset`` reads besides ``scenes/<name>/scene.json``;
+#: the manifest must hash every one of them (and every listed scene).
+DATASET_FILES = ("affordances.json", "graph.json", "episodes/val.jsonl", "episodes/test.jsonl")
+
+#: The manifest's keys and types, as ``collect`` writes them. Checked by hand: a tampered or
+#: truncated manifest must give one line, and jsonschema is no dependency.
+MANIFEST_SCHEMA: dict[str, type] = {
+    "preset": str,
+    "seed": int,
+    "generator_version": int,
+    "format_version": int,
+    "n_affordances": int,
+    "scenes": list,
+    "files": dict,
+}
+_SCENE_NAME = re.compile(r"[A-Za-z0-9_]+")  # FloorPlan1_0: never a path
+_SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 class DatasetError(ValueError):
     """A dataset is missing, corrupt or from another version; the message says how to fix it."""
 
 
-def rebuild_hint(root: Path, preset: str | None = None) -> str:
+def rebuild_hint(root: Path, preset: str | None = None, fresh: bool = False) -> str:
+    """The command that fixes a dataset.
+
+    :param fresh: the folder holds another version's data, which ``--resume`` refuses to mix in:
+        point at a new folder instead.
+    """
+    if fresh:
+        return (
+            f"build it again with: python -m affnav_sb3.collect --preset {preset or 'small'} "
+            f"--out NEW_DIR (or delete {root} first)"
+        )
     return (
         f"rebuild it with: python -m affnav_sb3.collect --preset {preset or 'small'} "
         f"--out {root} --resume"
@@ -76,28 +111,37 @@ def scene_complete(root: Path, name: str) -> bool:
         return False
 
 
+def dataset_files(scenes: list[str]) -> list[str]:
+    """Every file that the loader reads, relative to the dataset folder: what the manifest
+    hashes."""
+    return [*DATASET_FILES, *(f"scenes/{n}/scene.json" for n in scenes)]
+
+
 def write_manifest(root: Path, meta: dict) -> dict:
-    files = sorted(
-        p
-        for p in root.rglob("*")
-        if p.is_file()
-        and p.name != "manifest.json"
-        and p.name != "DONE"
-        and not any(part.startswith(".") for part in p.parts)
-        and "frames" not in p.parts
-        and p.name != "planner_cache.json"
-    )
+    """Write ``manifest.json`` with the SHA-256 of every file the loader reads, and of nothing
+    else: a stray file, or a derived one with its own hash record (classifier, features, frame
+    cache), must not make the dataset count as corrupt when it is rebuilt.
+
+    :param meta: preset, seed, generator version, ``scenes`` and counts.
+    """
+    files = dataset_files(meta["scenes"])
     manifest = {
         **meta,
         "format_version": FORMAT_VERSION,
-        "files": {str(p.relative_to(root)): sha256_file(p) for p in files},
+        "files": {rel: sha256_file(root / rel) for rel in files},
     }
     write_atomic(root / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest
 
 
+def _in_hidden_folder(root: Path) -> bool:
+    paths = (Path(os.path.abspath(root.expanduser())), root.expanduser().resolve())
+    return any(part.startswith(".") and part != ".." for p in paths for part in p.parts)
+
+
 def load_manifest(root: Path, verify: bool = True) -> dict:
-    """Read and check a dataset's manifest.
+    """Read and check a dataset's manifest: its schema, that it hashes every file the loader
+    reads and lists every scene on disk, and (``verify``) every file's SHA-256.
 
     :raises DatasetError: naming the missing or mismatching file and the command that fixes it.
     """
@@ -109,28 +153,95 @@ def load_manifest(root: Path, verify: bool = True) -> dict:
         raise DatasetError(f"No dataset at {root} (manifest.json missing); {rebuild_hint(root)}")
     try:
         manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DatasetError(f"{path} is corrupt ({e}); {rebuild_hint(root)}") from None
-    preset = manifest.get("preset")
+    if not isinstance(manifest, dict):
+        raise DatasetError(
+            f"{path} is corrupt (a JSON {type(manifest).__name__}, expected an object); "
+            f"{rebuild_hint(root)}"
+        )
+    preset = manifest.get("preset") if isinstance(manifest.get("preset"), str) else None
     if manifest.get("format_version") != FORMAT_VERSION or (
         manifest.get("generator_version") != GENERATOR_VERSION
     ):
         raise DatasetError(
             f"{root} has format/generator version {manifest.get('format_version')}/"
             f"{manifest.get('generator_version')}, this affnav_sb3 needs {FORMAT_VERSION}/"
-            f"{GENERATOR_VERSION}; {rebuild_hint(root, preset)}"
+            f"{GENERATOR_VERSION}; {rebuild_hint(root, preset, fresh=True)}"
         )
+    # An earlier collect skipped files by their absolute path, so under a hidden folder
+    # (~/.cache, the default) it hashed none. Only there is an empty "files"
+    # accepted, with the scenes checked against their DONE hashes; anywhere else it is tampering.
+    legacy = manifest.get("files") == {} and _in_hidden_folder(root)
+    _check_schema(manifest, path, rebuild_hint(root, preset), legacy)
+    hashes = manifest["files"]
+    if legacy:
+        warnings.warn(
+            f"{path} hashes no files (an older collect under a hidden folder); only its scenes "
+            f"are checked. To hash every file, {rebuild_hint(root, preset)}",
+            stacklevel=2,
+        )
+        hashes = {}
+        for n in manifest["scenes"]:
+            done = root / "scenes" / n / "DONE"
+            hashes[f"scenes/{n}/scene.json"] = done.read_text() if done.is_file() else None
     if verify:
-        for rel, digest in manifest["files"].items():
+        for rel, digest in hashes.items():
             f = root / rel
-            if not f.is_file():
-                raise DatasetError(f"{f} is missing; {rebuild_hint(root, preset)}")
+            if not f.is_file() or digest is None:
+                missing = f if digest is not None else f.parent / "DONE"
+                raise DatasetError(f"{missing} is missing; {rebuild_hint(root, preset)}")
             if sha256_file(f) != digest:
                 raise DatasetError(
                     f"{f} does not match its SHA-256 in manifest.json (corrupt or "
                     f"edited); {rebuild_hint(root, preset)}"
                 )
     return manifest
+
+
+def _check_schema(manifest: dict, path: Path, hint: str, legacy: bool = False) -> None:
+    """Raise a one-line :class:`DatasetError` unless ``manifest`` has :data:`MANIFEST_SCHEMA`,
+    hashes every file the loader reads and lists exactly the scenes on disk.
+
+    :param legacy: an empty ``files`` from an older collect (see :func:`load_manifest`).
+    """
+
+    def bad(what: str) -> DatasetError:
+        return DatasetError(f"{path} is corrupt or was edited ({what}); {hint}")
+
+    for key, kind in MANIFEST_SCHEMA.items():
+        if key not in manifest:
+            raise bad(f"no {key!r} key")
+        value = manifest[key]
+        # bool is an int to isinstance, but never a valid seed or version.
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise bad(f"{key!r} is a {type(value).__name__}, expected a {kind.__name__}")
+    scenes, files = manifest["scenes"], manifest["files"]
+    if not scenes:
+        raise bad("'scenes' is empty")
+    for name in scenes:
+        if not isinstance(name, str) or not _SCENE_NAME.fullmatch(name):
+            raise bad(f"'scenes' holds {name!r}, not a scene name such as FloorPlan1_0")
+    if len(set(scenes)) != len(scenes):
+        raise bad("'scenes' lists a scene twice")
+    for rel, digest in files.items():
+        if Path(rel).is_absolute() or ".." in Path(rel).parts:
+            raise bad(f"'files' holds {rel!r}, not a path inside the dataset")
+        if not isinstance(digest, str) or not _SHA256.fullmatch(digest):
+            raise bad(f"the SHA-256 of {rel} is {digest!r}, not 64 hex digits")
+    unhashed = [] if legacy else [rel for rel in dataset_files(scenes) if rel not in files]
+    if unhashed:
+        more = f" and {len(unhashed) - 1} more" if len(unhashed) > 1 else ""
+        raise bad(f"'files' has no SHA-256 for {unhashed[0]}{more}")
+    # A scene dropped from "scenes" would silently shrink the dataset: its hash, or its folder
+    # on disk, still gives it away.
+    listed = set(scenes)
+    hashed = {rel.split("/")[1] for rel in files if re.fullmatch(r"scenes/[^/]+/scene\.json", rel)}
+    folder = path.parent / "scenes"
+    on_disk = {p.parent.name for p in folder.glob("*/scene.json") if p.parent.name[0] != "."}
+    unlisted = sorted((hashed | on_disk) - listed)
+    if unlisted:
+        raise bad(f"scene {unlisted[0]} is in the dataset but not in 'scenes'")
 
 
 def read_json(root: Path, rel: str):

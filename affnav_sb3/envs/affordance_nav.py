@@ -11,7 +11,9 @@ place where it can be done, then issue ``Done``. Target places were mined by Alg
 ## Observation
 A ``Dict``: ``rgb`` (uint8, 3×H×W), ``affordance`` (``MultiDiscrete([5, n_targets])``: the
 manipulation and target indices), ``detections`` (float32, n_tool_types×5: confidence and a
-normalised box per tool type). ``extra_keys`` may add ``depth`` and ``segmentation``.
+normalised box per tool type), ``frame_index`` (float32 (1,): the frame's row in the dataset's
+frame order, so that a model can read offline frozen features instead of recomputing them; the
+env knows nothing of models). ``extra_keys`` may add ``depth`` and ``segmentation``.
 
 ## Rewards (the paper's Eq. 3)
 +5 for Done at the target place nearest the start, +4 for Done at another target place, −0.01
@@ -23,6 +25,7 @@ Done ends the episode. It is truncated after ``max_steps`` (100; 200 in living r
 
 from __future__ import annotations
 
+from functools import cached_property
 from pathlib import Path
 
 import gymnasium as gym
@@ -73,6 +76,22 @@ class Dataset:
             n: store.read_json(root, f"scenes/{n}/scene.json") for n in self.manifest["scenes"]
         }
         self.episodes = {s: store.read_jsonl(root, f"episodes/{s}.jsonl") for s in ("val", "test")}
+
+    @cached_property
+    def frame_offsets(self) -> dict[str, int]:
+        """Each scene's first row in the dataset's frame order: scenes in manifest order, the
+        states of each in grid order. Offline feature tables use this order."""
+        out, n = {}, 0
+        for name in self.manifest["scenes"]:
+            out[name] = n
+            n += grid_for(self.scenes[name]["floorplan"]).n_states
+        out[""] = n  # the end, so that n_frames is one lookup
+        return out
+
+    @property
+    def n_frames(self) -> int:
+        """Agent states over all scenes: the rows of a feature table."""
+        return self.frame_offsets[""]
 
     @classmethod
     def load(cls, root) -> Dataset:
@@ -180,6 +199,8 @@ class AffordanceNavEnv(gym.Env):
             "rgb": spaces.Box(0, 255, (3, image_size, image_size), np.uint8),
             "affordance": spaces.MultiDiscrete([len(MANIPULATIONS), len(self.data.targets)]),
             "detections": spaces.Box(0.0, 1.0, (n_tools, 5), np.float32),
+            # float32 holds every integer below 2**24 exactly: 16.7 M frames.
+            "frame_index": spaces.Box(0.0, float(self.data.n_frames - 1), (1,), np.float32),
         }
         if "depth" in extra_keys:
             obs["depth"] = spaces.Box(0.0, 20.0, (image_size, image_size), np.float32)
@@ -204,7 +225,12 @@ class AffordanceNavEnv(gym.Env):
         det = view.detections if view.detections is not None else self._detector(rec)(view.instance)
         if self.noise is not None:
             det = self.noise.apply(det, self.np_random)
-        obs = {"rgb": view.rgb, "affordance": self._affordance_obs.copy(), "detections": det}
+        obs = {
+            "rgb": view.rgb,
+            "affordance": self._affordance_obs.copy(),
+            "detections": det,
+            "frame_index": np.array([self._frame_offset + self.state], dtype=np.float32),
+        }
         if "depth" in self.extra_keys:
             obs["depth"] = np.clip(view.depth, 0, 20).astype(np.float32)
         if "segmentation" in self.extra_keys:
@@ -268,6 +294,7 @@ class AffordanceNavEnv(gym.Env):
             self._cursor = (self._cursor + 1) % len(self.episodes)
         ep = self.episode
         self.scene = self.data.scenes[ep["scene"]]
+        self._frame_offset = self.data.frame_offsets[ep["scene"]]
         self.grid = grid_for(ep["floorplan"])
         x, z, rot, hor = ep["start"]
         self.state = self.grid.state_id(self.grid.position_index(x, z), rot, hor)

@@ -2,8 +2,11 @@
 
 Per observation:
 
-1. A *frozen* manipulation classifier (ResNet-18) gives its penultimate features ``A_hat``, the
-   probabilities ``P = sigmoid(logits)`` and its stage feature maps, in one pass.
+1. Two *frozen* networks, as in the paper: the manipulation classifier F_Mani (ResNet-18) gives
+   its penultimate features ``A_hat``, the probabilities ``P = sigmoid(logits)`` and its stage
+   feature maps; the generic visual encoder (the paper's ImageNet ResNet-18, here trained on
+   object types only) gives the RGB branch's conv map. Their outputs are read from an offline
+   feature table when one is attached, else computed (:mod:`affnav_sb3.extractors.frozen`).
 2. Node features (§3.1 (2)), zero-padded to one width so that all nodes share ``W^0``:
 
    - manipulation node ``i``: ``A_hat * P_i``  || word vector;
@@ -16,9 +19,10 @@ Per observation:
 3. Three GCN layers ``H^{l+1} = ReLU(B_hat H^l W^l)`` on the constant graph (§3.1 (3)).
 4. Outputs, concatenated:
 
-   - RGB branch (always): by default the paper's BASELINE encoder, i.e. the frozen ResNet's last
-     conv map -> two 1x1 convs -> FC (§4.2; "Ours (RGB) ... is the same as BASELINE");
-     ``rgb_branch="cnn"`` swaps in a small trainable CNN instead;
+   - RGB branch (always): by default the paper's BASELINE encoder, i.e. the generic frozen
+     encoder's last conv map -> two 1x1 convs -> FC (§4.2; "Ours (RGB) ... is the same as
+     BASELINE"); ``rgb_branch="classifier"`` reads the manipulation classifier's map instead,
+     ``"cnn"`` a small trainable CNN;
    - semantic branch (always): the affordance phrase's word vectors -> FC -> 512;
    - graph embedding (``use_graph``): every node's final vector reduced to one number by a
      learned linear map -> ``|V|`` values;
@@ -32,9 +36,9 @@ Per observation:
    puts the action and value heads straight on this shared layer.
 
 The graph is constant: only node features change per observation. Everything is batched; there
-is no Python loop over the batch or the nodes. The frozen classifier's outputs are memoised per
-frame (:class:`FrozenOutputCache`), because on-policy algorithms evaluate every observation
-again in their update; that halves the classifier's share of the training time.
+is no Python loop over the batch or the nodes. Frozen outputs computed from frames are memoised
+per frame (:class:`FrozenOutputCache`), because on-policy algorithms evaluate every observation
+again in their update; with a feature table nothing frozen runs at all.
 
 Robust to ``ortho_init=True``: SB3 then re-initialises every ``nn.Linear``/``nn.Conv2d`` in the
 extractor. The GCN holds bare parameters (untouched), and the frozen classifier sits in a
@@ -46,7 +50,7 @@ weights and BatchNorm statistics never change. :func:`omg_policy_kwargs` still d
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -57,14 +61,29 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 from torch.nn import functional as F
 
+from affnav_sb3.extractors.frozen import (
+    FrozenFeatures,
+    FrozenModule,
+    FrozenOutputCache,
+    frozen_network,
+    network_spec,
+)
+from affnav_sb3.extractors.heads import ConvMapHead, NatureCNN, roi_average_pool
 from affnav_sb3.graph.gcn import GCN, GCN_PRESETS
 from affnav_sb3.graph.omg import OMGraph
-from affnav_sb3.perception.manipulation import (
-    CPU_WIDTH,
-    ManipulationClassifier,
-    load_classifier,
-    random_classifier,
-)
+from affnav_sb3.perception.manipulation import CPU_WIDTH
+
+__all__ = [
+    "ABLATIONS",
+    "RGB_BRANCHES",
+    "ConvMapHead",
+    "FrozenModule",
+    "FrozenOutputCache",
+    "NatureCNN",
+    "OMGExtractor",
+    "omg_policy_kwargs",
+    "roi_average_pool",
+]
 
 #: The paper's ablations (§4.3, Table 3) as extractor kwargs. The RGB and semantic branches are
 #: always on, so ``rgb`` is the BASELINE architecture.
@@ -76,194 +95,10 @@ ABLATIONS: dict[str, dict[str, bool]] = {
 }
 
 DETECTION_WIDTH = 5  # confidence, x1, y1, x2, y2
-RGB_BRANCHES = ("frozen", "cnn")
-
-
-class FrozenModule(nn.Module):
-    """Holds a module whose weights must never change inside a trainable model.
-
-    - its parameters get ``requires_grad=False`` and it runs under ``no_grad``;
-    - :meth:`train` always sets eval mode, so BatchNorm statistics stay as loaded even when SB3
-      calls ``policy.set_training_mode(True)``;
-    - :meth:`apply` does not descend into it, so SB3's ``ortho_init`` (which re-initialises
-      through ``module.apply``) leaves the loaded weights alone. ``.to()`` and ``state_dict``
-      work as usual, so the weights still travel in ``model.zip``.
-    """
-
-    def __init__(self, module: nn.Module) -> None:
-        super().__init__()
-        self.module = module
-        self.module.requires_grad_(False)
-        self.module.eval()
-
-    def train(self, mode: bool = True) -> FrozenModule:
-        return super().train(False)
-
-    def apply(self, fn: Callable[[nn.Module], None]) -> FrozenModule:
-        return self
-
-    def forward(self, *args: Any, **kwargs: Any) -> Any:
-        with th.no_grad():
-            return self.module(*args, **kwargs)
-
-
-class FrozenOutputCache:
-    """An exact memo of a frozen image model's outputs, keyed by the image's bytes.
-
-    On-policy training evaluates every observation at least twice: once while collecting the
-    rollout and again in the update (and SB3's bootstrap value of the last observation is the
-    first observation of the next rollout). The classifier is frozen and deterministic, so its
-    outputs for a frame already seen are looked up instead of recomputed. The key is the whole
-    frame, so a hit is exact, never an approximation. Outputs live in preallocated ring
-    buffers of ``capacity`` rows (oldest entry overwritten first), so a lookup is one
-    ``index_select`` per output. CPU tensors only: on an accelerator the host copy of every
-    frame would cost more than it saves, so there the cache is bypassed.
-
-    :param capacity: most frames kept; 0 disables the cache. Each costs its key (the frame's
-        float32 bytes, 48 kB at 64x64) plus the outputs (about 11 kB for the CPU classifier).
-    """
-
-    def __init__(self, capacity: int) -> None:
-        self.capacity = max(0, int(capacity))
-        self._slot_of: dict[bytes, int] = {}
-        self._key_in: list[bytes | None] = [None] * self.capacity
-        self._buffers: list[th.Tensor] = []
-        self._next = 0
-        self.hits = 0
-        self.misses = 0
-
-    def __len__(self) -> int:
-        return len(self._slot_of)
-
-    def clear(self) -> None:
-        """Forget every entry and reset the hit/miss counts (the buffers are kept)."""
-        self._slot_of.clear()
-        self._key_in = [None] * self.capacity
-        self._next = 0
-        self.hits = self.misses = 0
-
-    @staticmethod
-    def _keys(images: th.Tensor) -> list[bytes]:
-        # The raw float bytes: exact for any input, and cheaper than quantising to uint8 first
-        # (a copy per frame, no arithmetic), at 4x the key memory.
-        return [row.tobytes() for row in images.flatten(1).numpy()]
-
-    def _store(self, keys: list[bytes], outputs: Sequence[th.Tensor]) -> None:
-        if not self._buffers:
-            self._buffers = [o.new_empty((self.capacity, *o.shape[1:])) for o in outputs]
-        slots = []
-        for k in keys:
-            slot = self._next
-            self._next = (self._next + 1) % self.capacity
-            old = self._key_in[slot]
-            if old is not None and self._slot_of.get(old) == slot:
-                del self._slot_of[old]
-            self._key_in[slot] = k
-            self._slot_of[k] = slot
-            slots.append(slot)
-        index = th.as_tensor(slots)
-        for buf, o in zip(self._buffers, outputs, strict=True):
-            buf.index_copy_(0, index, o.detach())
-
-    def __call__(
-        self, images: th.Tensor, compute: Callable[[th.Tensor], Sequence[th.Tensor]]
-    ) -> list[th.Tensor]:
-        """``compute(images)`` (outputs batched along dim 0), reusing cached rows.
-
-        :param images: ``(B, C, H, W)`` frames.
-        """
-        if len(images) > self.capacity or images.device.type != "cpu":
-            return list(compute(images))
-        keys = self._keys(images.detach())
-        slots = [self._slot_of.get(k, -1) for k in keys]
-        missing = [i for i, slot in enumerate(slots) if slot < 0]
-        self.hits += len(keys) - len(missing)
-        self.misses += len(missing)
-        if len(missing) == len(keys):
-            outputs = list(compute(images))
-            self._store(keys, outputs)
-            return outputs
-        if not missing:
-            index = th.as_tensor(slots)
-            return [buf.index_select(0, index) for buf in self._buffers]
-        # Read the hits before storing the new rows: the ring may overwrite their slots.
-        hit_pos = th.as_tensor([i for i, slot in enumerate(slots) if slot >= 0])
-        hit_slots = th.as_tensor([slot for slot in slots if slot >= 0])
-        miss_pos = th.as_tensor(missing)
-        new = list(compute(images[miss_pos]))
-        outputs = []
-        for buf, fresh in zip(self._buffers, new, strict=True):
-            out = buf.new_empty((len(keys), *buf.shape[1:]))
-            out[hit_pos] = buf.index_select(0, hit_slots)
-            out[miss_pos] = fresh
-            outputs.append(out)
-        self._store([keys[i] for i in missing], new)
-        return outputs
-
-
-def roi_average_pool(feature_map: th.Tensor, boxes: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """Average a feature map over boxes, exactly, for a batch of images and boxes.
-
-    Each cell is weighted by the fraction of its area inside the box, so a box smaller than a
-    cell still gets that cell's features (a centre-in-box mask would give nothing) and the
-    result is the true mean of the piecewise-constant map over the box.
-
-    :param feature_map: ``(B, C, h, w)``.
-    :param boxes: ``(B, T, 4)`` as ``x1, y1, x2, y2`` normalised to [0, 1].
-    :return: ``(pooled (B, T, C), valid (B, T) bool)``; pooled is 0 where the box is empty.
-    """
-    _, _, h, w = feature_map.shape
-    x1, y1, x2, y2 = boxes.clamp(0.0, 1.0).unbind(-1)
-    gx = th.arange(w + 1, device=boxes.device, dtype=boxes.dtype) / w
-    gy = th.arange(h + 1, device=boxes.device, dtype=boxes.dtype) / h
-    ox = (th.minimum(x2[..., None], gx[1:]) - th.maximum(x1[..., None], gx[:-1])).clamp(min=0)
-    oy = (th.minimum(y2[..., None], gy[1:]) - th.maximum(y1[..., None], gy[:-1])).clamp(min=0)
-    weight = (oy[..., :, None] * ox[..., None, :]).flatten(2)  # (B, T, h*w)
-    area = weight.sum(-1)  # (B, T)
-    weight = weight / area.clamp(min=1e-12)[..., None]
-    pooled = weight @ feature_map.flatten(2).transpose(1, 2)  # (B, T, hw) @ (B, hw, C)
-    return pooled, area > 0
-
-
-class NatureCNN(nn.Module):
-    """A small trainable CNN (Nature-DQN layout) for the frame -> ``out_dim``."""
-
-    def __init__(self, image_shape: Sequence[int], out_dim: int) -> None:
-        super().__init__()
-        self.cnn = nn.Sequential(
-            nn.Conv2d(int(image_shape[0]), 32, 8, 4),
-            nn.ReLU(),
-            nn.Conv2d(32, 64, 4, 2),
-            nn.ReLU(),
-            nn.Conv2d(64, 64, 3, 1),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
-        with th.no_grad():
-            n_flat = self.cnn(th.zeros(1, *image_shape)).shape[1]
-        self.fc = nn.Sequential(nn.Linear(n_flat, out_dim), nn.ReLU())
-
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.fc(self.cnn(x))
-
-
-class ConvMapHead(nn.Module):
-    """The BASELINE embedding of a frozen conv map: two 1x1 convs and an FC (paper §4.2)."""
-
-    def __init__(self, map_shape: Sequence[int], out_dim: int, channels: Sequence[int] = (64, 32)):
-        super().__init__()
-        c, h, w = (int(s) for s in map_shape)
-        self.convs = nn.Sequential(
-            nn.Conv2d(c, channels[0], 1),
-            nn.ReLU(),
-            nn.Conv2d(channels[0], channels[1], 1),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
-        self.fc = nn.Sequential(nn.Linear(channels[1] * h * w, out_dim), nn.ReLU())
-
-    def forward(self, feature_map: th.Tensor) -> th.Tensor:
-        return self.fc(self.convs(feature_map))
+#: ``encoder``: the generic frozen encoder's last conv map (the paper's BASELINE, its ImageNet
+#: ResNet-18); ``classifier``: the manipulation classifier's map instead (the wiring before the
+#: generic encoder existed, kept to measure the difference); ``cnn``: a trainable Nature CNN.
+RGB_BRANCHES = ("encoder", "classifier", "cnn")
 
 
 def _check_space(
@@ -310,7 +145,7 @@ def _check_graph_matches(
         )
 
 
-class OMGExtractor(BaseFeaturesExtractor):
+class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
     """Object-to-Manipulation Graph features for SB3 policies (see the module docstring).
 
     All constructor arguments are plain data, because SB3 pickles ``policy_kwargs`` into
@@ -322,18 +157,22 @@ class OMGExtractor(BaseFeaturesExtractor):
     :param graph: an :class:`~affnav_sb3.graph.omg.OMGraph`, its ``to_dict()`` form, or a path to
         its JSON file. Node order must match the observation: manipulations = affordance index 0,
         targets = affordance index 1, tools = detection rows.
-    :param classifier_path: checkpoint of a trained ``ManipulationClassifier``; it is frozen.
-        If None, an untrained classifier (seeded by ``classifier_seed``, width
-        ``classifier_width``, see :func:`~affnav_sb3.perception.manipulation.random_classifier`)
-        is frozen instead: a fixed random-feature encoder for toy envs and tests, no substitute
-        for a trained one. A given path must exist whenever the model is built, also when a
-        saved model is loaded (the weights then come from the zip).
+    :param classifier_path: the manipulation classifier F_Mani, frozen: a checkpoint path, or
+        its :func:`~affnav_sb3.extractors.frozen.network_spec` (what
+        :func:`omg_policy_kwargs` passes, so that a saved model loads without the file: the
+        weights travel in the zip). If None, an untrained classifier (seeded by
+        ``classifier_seed``, width ``classifier_width``) is frozen instead: a fixed
+        random-feature network for toy envs and the ``--classifier none`` ablation.
+    :param encoder_path: the generic frozen visual encoder of the RGB branch (the paper's
+        ImageNet ResNet-18; here trained on object types, see
+        :mod:`affnav_sb3.perception.train_encoder`), as a path, a spec or None (untrained).
     :param gcn_preset: key of :data:`~affnav_sb3.graph.gcn.GCN_PRESETS` (``"cpu"``/``"paper"``).
     :param gcn_widths: explicit GCN layer widths, overriding ``gcn_preset``.
     :param use_graph: include the ``|V|``-dim graph embedding.
     :param use_affordance: include the affordance embedding (manipulation + target node).
-    :param rgb_branch: ``"frozen"`` (paper's BASELINE encoder on the frozen ResNet) or ``"cnn"``
-        (a trainable Nature-DQN CNN).
+    :param rgb_branch: one of :data:`RGB_BRANCHES`: the BASELINE head on the generic encoder's
+        map (``encoder``, the paper's), on the manipulation classifier's map (``classifier``),
+        or a trainable CNN (``cnn``).
     :param appearance_dim: width of the learned projection of a tool's RoI-pooled features.
     :param appearance_stage: ResNet stage (1-4) whose feature map is RoI-pooled.
     :param semantic_dim: output of the semantic branch (512 in the paper).
@@ -343,18 +182,19 @@ class OMGExtractor(BaseFeaturesExtractor):
     :param phrase_vectors: optional ``(n_manipulations, n_targets, d)`` table of whole-phrase
         vectors ("heat bread") for the semantic branch; by default the branch reads the
         manipulation's and the target's node word vectors, concatenated.
-    :param classifier_width: width of the untrained classifier used when no checkpoint is given.
-    :param classifier_seed: its seed.
-    :param classifier_cache_size: frames whose frozen-classifier outputs are memoised (see
-        :class:`FrozenOutputCache`); 0 turns the cache off. 1024 is 85 A2C rollouts of 12 envs
-        and about 60 MB when full with 64x64 frames; for PPO, size it to n_envs x n_steps.
+    :param classifier_width: width of the untrained networks used when no checkpoint is given.
+    :param classifier_seed: their seed (the encoder's is this + 1).
+    :param classifier_cache_size: frames whose frozen outputs are memoised when they are
+        computed from frames (see :class:`FrozenOutputCache`); 0 turns the cache off. With a
+        feature table attached (:meth:`attach_feature_table`) nothing is computed.
     """
 
     def __init__(
         self,
         observation_space: spaces.Dict,
         graph: OMGraph | Mapping[str, Any] | str | os.PathLike[str],
-        classifier_path: str | os.PathLike[str] | None = None,
+        classifier_path: str | os.PathLike[str] | Mapping[str, Any] | None = None,
+        encoder_path: str | os.PathLike[str] | Mapping[str, Any] | None = None,
         gcn_preset: str = "cpu",
         gcn_widths: Sequence[int] | None = None,
         use_graph: bool = True,
@@ -362,7 +202,7 @@ class OMGExtractor(BaseFeaturesExtractor):
         rgb_key: str = "rgb",
         affordance_key: str = "affordance",
         detections_key: str = "detections",
-        rgb_branch: str = "frozen",
+        rgb_branch: str = "encoder",
         appearance_dim: int = 64,
         appearance_stage: int = 2,
         semantic_dim: int = 512,
@@ -402,6 +242,7 @@ class OMGExtractor(BaseFeaturesExtractor):
             g.n_targets,
         )
         self.node_names = g.node_names
+        self.graph_sha256 = g.sha256
         image_shape = tuple(int(s) for s in observation_space[rgb_key].shape)
 
         # --- semantic branch -------------------------------------------------------------
@@ -423,10 +264,11 @@ class OMGExtractor(BaseFeaturesExtractor):
             semantic_in = 2 * g.word_dim
         self.semantic = nn.Sequential(nn.Linear(semantic_in, semantic_dim), nn.ReLU())
 
-        # --- the frozen classifier (only when a branch reads it) ---------------------------
-        self.classifier: FrozenModule | None = None
-        if self.uses_gcn or rgb_branch == "frozen":
-            classifier = self._make_classifier(
+        # --- the frozen networks (only those a branch reads) -------------------------------
+        networks: dict[str, FrozenModule] = {}
+        pending = False
+        if self.uses_gcn or rgb_branch == "classifier":
+            classifier, waiting = frozen_network(
                 classifier_path, g.n_manipulations, classifier_width, classifier_seed
             )
             if classifier.n_manipulations != g.n_manipulations:
@@ -434,17 +276,31 @@ class OMGExtractor(BaseFeaturesExtractor):
                     f"graph has {g.n_manipulations} manipulations but the classifier has "
                     f"{classifier.n_manipulations} outputs"
                 )
+            if classifier.task != "manipulation":
+                raise ValueError(
+                    f"classifier_path is a {classifier.task!r} network; the manipulation "
+                    "classifier comes from python -m affnav_sb3.perception.train_manipulation"
+                )
             # Frozen forever: fold BatchNorm into the convs and use channels-last convs.
-            self.classifier = FrozenModule(classifier.for_inference())
-            with th.no_grad():
-                maps, _, _ = classifier.forward_maps(th.zeros(1, *image_shape))
-        self.classifier_cache = FrozenOutputCache(classifier_cache_size)
+            networks["classifier"] = FrozenModule(classifier.for_inference())
+            pending |= waiting
+        if rgb_branch == "encoder":
+            encoder, waiting = frozen_network(
+                encoder_path, 1, classifier_width, classifier_seed + 1
+            )
+            networks["encoder"] = FrozenModule(encoder.for_inference())
+            pending |= waiting
+        self.classifier: FrozenModule | None = networks.get("classifier")
+        self.encoder: FrozenModule | None = networks.get("encoder")
+        self._init_frozen(networks, image_shape, classifier_cache_size)
+        self._weights_pending = pending
+        self.register_load_state_dict_post_hook(self._weights_loaded)
 
         # --- RGB branch ------------------------------------------------------------------
-        if rgb_branch == "frozen":
-            self.rgb: nn.Module = ConvMapHead(tuple(maps[-1].shape[1:]), rgb_dim)
+        if rgb_branch == "cnn":
+            self.rgb: nn.Module = NatureCNN(image_shape, rgb_dim)
         else:
-            self.rgb = NatureCNN(image_shape, rgb_dim)
+            self.rgb = ConvMapHead(self.frozen_layout["rgb_map"], rgb_dim)
 
         # --- the graph (only built when an ablation reads it) ------------------------------
         if self.uses_gcn:
@@ -469,8 +325,10 @@ class OMGExtractor(BaseFeaturesExtractor):
             sample = {
                 k: th.as_tensor(np.asarray(v))[None] for k, v in observation_space.sample().items()
             }
+            was_pending, self._weights_pending = self._weights_pending, False
             fused = self.fuse(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
-        self.classifier_cache.clear()  # the random sample is no observation
+            self._weights_pending = was_pending
+        self.frozen_cache.clear()  # the random sample is no observation
         self.fused_dim = int(fused.shape[1])
         if hidden_dim:
             self.hidden: nn.Module = nn.Sequential(nn.Linear(self.fused_dim, hidden_dim), nn.ReLU())
@@ -479,39 +337,40 @@ class OMGExtractor(BaseFeaturesExtractor):
             self.hidden = nn.Identity()
             self._features_dim = self.fused_dim
 
-    @staticmethod
-    def _make_classifier(
-        path: str | os.PathLike[str] | None, n_manipulations: int, width: float, seed: int
-    ) -> ManipulationClassifier:
-        if path is None:
-            return random_classifier(n_manipulations, width=width, seed=seed)
-        if not os.path.isfile(path):
-            raise FileNotFoundError(
-                f"manipulation classifier checkpoint not found: {path}. It is needed to build "
-                "the extractor, also when loading a saved model; pass "
-                "custom_objects={'policy_kwargs': ...} to load() to point elsewhere."
-            )
-        return load_classifier(path)
+    @property
+    def classifier_cache(self) -> FrozenOutputCache:
+        """The memo of frozen outputs computed from frames (an alias kept for old callers)."""
+        return self.frozen_cache
 
     # ------------------------------------------------------------------------------ parts
+    def compute_frozen(self, rgb: th.Tensor) -> dict[str, th.Tensor]:
+        """Every frozen output this extractor reads, from frames ``(B, 3, H, W)`` in [0, 1]:
+        ``rgb_map`` (the RGB branch's conv map) and, with the graph, ``appearance_map`` (the
+        classifier's stage map that tool boxes are RoI-pooled on), ``a_hat`` and ``logits``."""
+        out: dict[str, th.Tensor] = {}
+        with th.no_grad():
+            if self.encoder is not None:
+                out["rgb_map"] = self.encoder.module.forward_maps(rgb)[0][-1]
+            if self.classifier is not None:
+                maps, a_hat, logits = self.classifier.module.forward_maps(rgb)
+                if self.rgb_branch == "classifier":
+                    out["rgb_map"] = maps[-1]
+                if self.uses_gcn:
+                    out["appearance_map"] = maps[self.appearance_stage - 1]
+                    out["a_hat"], out["logits"] = a_hat, logits
+        # Contiguous NCHW, so table rows, cached rows and fresh rows all give the same results.
+        return {k: v.contiguous() for k, v in out.items()}
+
+    def frozen_config(self) -> dict[str, Any]:
+        return {"rgb_branch": self.rgb_branch, "appearance_stage": self.appearance_stage}
+
     def classify(self, rgb: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-        """Frozen classifier pass, no gradient, memoised by :class:`FrozenOutputCache`.
+        """The classifier's frozen outputs for frames, computed (memoised).
 
-        :return: ``(appearance map (B, C, h, w) of stage appearance_stage, last-stage map,
-            A_hat (B, feature_dim), logits (B, n_manipulations))``.
+        :return: ``(appearance map (B, C, h, w), RGB-branch map, A_hat, logits)``.
         """
-        assert self.classifier is not None
-        classifier = self.classifier.module
-        stage = self.appearance_stage
-
-        def compute(x: th.Tensor) -> tuple[th.Tensor, ...]:
-            with th.no_grad():
-                maps, a_hat, logits = classifier.forward_maps(x)
-            # Contiguous NCHW, so cached and fresh rows give bit-identical downstream results.
-            return maps[stage - 1].contiguous(), maps[-1].contiguous(), a_hat, logits
-
-        fmap, last, a_hat, logits = self.classifier_cache(rgb, compute)
-        return fmap, last, a_hat, logits
+        f = self.frozen_outputs({self.rgb_key: rgb}, self.rgb_key)
+        return f["appearance_map"], f.get("rgb_map"), f["a_hat"], f["logits"]
 
     def tool_features(self, feature_map: th.Tensor, detections: th.Tensor) -> th.Tensor:
         """Tool-node visual features ``(B, T, 5 + appearance_dim)``: detection || projected
@@ -573,7 +432,6 @@ class OMGExtractor(BaseFeaturesExtractor):
 
     def fuse(self, obs: dict[str, th.Tensor]) -> th.Tensor:
         """The concatenated branch outputs before the shared hidden layer ``(B, fused_dim)``."""
-        rgb = obs[self.rgb_key]
         aff = obs[self.affordance_key]
         manip_oh = aff[:, : self.n_manipulations]
         target_oh = aff[:, self.n_manipulations :]
@@ -584,12 +442,16 @@ class OMGExtractor(BaseFeaturesExtractor):
             phrase = th.cat(
                 [manip_oh @ self.manipulation_vectors, target_oh @ self.target_vectors], dim=1
             )
-        parts = [self.semantic(phrase)]
-        if self.classifier is not None:
-            fmap, last, a_hat, logits = self.classify(rgb)
-        parts.insert(0, self.rgb(last if self.rgb_branch == "frozen" else rgb))
+        frozen = self.frozen_outputs(obs, self.rgb_key) if self.frozen_networks else {}
+        rgb_in = obs[self.rgb_key] if self.rgb_branch == "cnn" else frozen["rgb_map"]
+        parts = [self.rgb(rgb_in), self.semantic(phrase)]
         if self.uses_gcn:
-            h = self.gcn_output(a_hat, logits, fmap, obs[self.detections_key])
+            h = self.gcn_output(
+                frozen["a_hat"],
+                frozen["logits"],
+                frozen["appearance_map"],
+                obs[self.detections_key],
+            )
             if self.readout is not None:
                 parts.append(self.readout(h).squeeze(-1))  # graph embedding (B, |V|)
             if self.use_affordance:
@@ -609,6 +471,7 @@ def omg_policy_kwargs(
     ablation: str = "all",
     gcn_preset: str = "cpu",
     ortho_init: bool = False,
+    encoder_path: str | os.PathLike[str] | None = None,
     **extractor_kwargs: Any,
 ) -> dict[str, Any]:
     """``policy_kwargs`` for A2C/PPO ``"MultiInputPolicy"`` with the paper's architecture.
@@ -619,16 +482,22 @@ def omg_policy_kwargs(
     - ``share_features_extractor=True``: one extractor for actor and critic, as in A3C.
     - ``ortho_init=False``: keep this extractor's own initialisation (Xavier GCN, PyTorch
       defaults elsewhere). The extractor is also safe with True; see the module docstring.
+    - checkpoints become :func:`~affnav_sb3.extractors.frozen.network_spec` dicts, so the saved
+      model records their SHA-256 and loads without them (the weights are in the zip).
+    - the graph is passed as an :class:`OMGraph`, whose ``repr`` is one line (rl_zoo3 prints
+      its hyperparameters).
 
     :param ablation: a key of :data:`ABLATIONS` (``rgb``, ``graph``, ``affor``, ``all``).
+    :param classifier_path: the manipulation classifier's checkpoint (None: untrained).
+    :param encoder_path: the generic encoder's checkpoint (None: untrained).
     :param extractor_kwargs: any other :class:`OMGExtractor` argument.
     """
     if ablation not in ABLATIONS:
         raise ValueError(f"unknown ablation {ablation!r}; choose from {list(ABLATIONS)}")
     kwargs: dict[str, Any] = dict(
-        graph=OMGraph.coerce(graph).to_dict(),
-        # Absolute, because the path is stored in model.zip and read again wherever it is loaded.
-        classifier_path=None if classifier_path is None else os.path.abspath(classifier_path),
+        graph=OMGraph.coerce(graph),
+        classifier_path=None if classifier_path is None else network_spec(classifier_path),
+        encoder_path=None if encoder_path is None else network_spec(encoder_path),
         gcn_preset=gcn_preset,
         **ABLATIONS[ablation],
     )

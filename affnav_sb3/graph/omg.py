@@ -29,9 +29,12 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:  # for the annotation only: the graph needs no perception code to run
+    from affnav_sb3.perception.embeddings import WordVectors
 
 #: The paper's five manipulations (§2.3), in the order every component indexes them.
 MANIPULATIONS: tuple[str, ...] = ("Heat", "Cool", "Wash", "Put", "Store")
@@ -188,7 +191,7 @@ class OMGraph:
         manipulation_totals: Sequence[float] | np.ndarray,
         interaction: np.ndarray | Sequence[Sequence[float]],
         node_vectors: np.ndarray | None = None,
-        word_vectors: Mapping[str, np.ndarray] | None = None,
+        word_vectors: WordVectors | Mapping[str, np.ndarray] | None = None,
         meta: Mapping[str, Any] | None = None,
     ) -> OMGraph:
         """Build a graph from raw mined counts.
@@ -199,8 +202,10 @@ class OMGraph:
             each row of the counts is divided by it. A manipulation with total 0 gets a zero row.
         :param interaction: ``(n_targets, n_tools)`` interaction relation; any non-zero is an edge.
         :param node_vectors: ``(|V|, d_word)`` word vectors in node order. If omitted,
-            ``word_vectors`` (a name -> vector mapping, e.g. from
-            ``affnav_sb3.perception.embeddings.load_word_vectors``) is looked up per node name.
+            ``word_vectors`` gives them: a :class:`~affnav_sb3.perception.embeddings.WordVectors`
+            (``load_word_vectors()``, the shipped table, or your own vocabulary's, see that
+            module), whose :meth:`~affnav_sb3.perception.embeddings.WordVectors.phrase` averages
+            the words of a CamelCase name; or a ``{node name: vector}`` mapping.
         """
         counts = np.asarray(cooccurrence_counts, dtype=np.float64)
         totals = np.asarray(manipulation_totals, dtype=np.float64).reshape(-1)
@@ -219,10 +224,17 @@ class OMGraph:
         if node_vectors is None:
             if word_vectors is None:
                 raise ValueError("from_counts needs node_vectors or word_vectors")
-            missing = [n for n in names if n not in word_vectors]
-            if missing:
-                raise KeyError(f"no word vector for nodes: {missing}")
-            node_vectors = np.stack([np.asarray(word_vectors[n], np.float32) for n in names])
+            if hasattr(word_vectors, "phrases"):  # a WordVectors table (duck-typed, see above)
+                node_vectors = word_vectors.phrases(names)
+            else:
+                missing = [n for n in names if n not in word_vectors]
+                if missing:
+                    raise KeyError(
+                        f"no word vector for nodes {missing}; give the mapping a vector for "
+                        "every node name, or pass a WordVectors table (see "
+                        "affnav_sb3.perception.embeddings) that averages CamelCase words"
+                    )
+                node_vectors = np.stack([np.asarray(word_vectors[n], np.float32) for n in names])
         return cls(
             manipulations=list(manipulations),
             tools=list(tools),
@@ -251,6 +263,20 @@ class OMGraph:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> OMGraph:
+        """:raises ValueError: for anything but a :meth:`to_dict` form, naming what is wrong."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"not an OMG graph: a JSON {type(data).__name__}, expected an object")
+        fields = (
+            "manipulations",
+            "tools",
+            "targets",
+            "cooccurrence",
+            "interaction",
+            "node_vectors",
+        )
+        missing = [k for k in fields if k not in data]
+        if missing:
+            raise ValueError(f"not an OMG graph: no {', '.join(missing)}")
         fmt = data.get("format", GRAPH_FORMAT)
         if fmt != GRAPH_FORMAT:
             raise ValueError(f"not an OMG graph: format is {fmt!r}, expected {GRAPH_FORMAT!r}")
@@ -282,6 +308,21 @@ class OMGraph:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of the graph's content (its :meth:`to_dict`, as canonical JSON): equal for
+        equal graphs, whatever the key order of ``meta``."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+    def __repr__(self) -> str:
+        # Short, because rl_zoo3 pprints hyperparameters, and the dataclass repr of a real graph
+        # (97 nodes x 384-d vectors) is pages long.
+        return (
+            f"OMGraph({self.n_manipulations} manipulations, {self.n_tools} tools, "
+            f"{self.n_targets} targets, sha256={self.sha256[:12]})"
+        )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the graph as JSON atomically (temporary file in the same folder, then rename),

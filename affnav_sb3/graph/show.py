@@ -11,6 +11,8 @@ co-occurrence weight; target--tool edges (binary interaction) are thin and grey.
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -88,16 +90,59 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     path = args.graph if args.graph is not None else args.dataset / "graph.json"
-    if not path.is_file():
-        parser.error(f"no graph file at {path}")
-    graph = OMGraph.load(path)
-    out = draw_graph(graph, args.out, title=args.title)
+    try:
+        graph = _load(path)
+        _check_out(args.out)
+        try:
+            out = draw_graph(graph, args.out, title=args.title)
+        except OSError as e:
+            raise UsageError(f"--out {args.out}: cannot write it ({e})") from None
+    except UsageError as e:
+        # A user error gets one line, not a traceback.
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     n_edges = int(graph.binary_adjacency().sum() // 2)
     print(
         f"{path}: {graph.n_manipulations} manipulations, {graph.n_tools} tools, "
         f"{graph.n_targets} targets, {n_edges} edges -> {out}"
     )
     return 0
+
+
+class UsageError(Exception):
+    """A bad input file or output path; ``main`` prints it as one line."""
+
+
+def _load(path: Path) -> OMGraph:
+    if not path.is_file():
+        raise UsageError(f"no graph file at {path}; give --graph FILE.json or --dataset DIR")
+    try:
+        return OMGraph.load(path)
+    except json.JSONDecodeError as e:
+        raise UsageError(
+            f"{path} is not valid JSON ({e}); write graphs with OMGraph.save"
+        ) from None
+    except (OSError, ValueError, TypeError) as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        what = first if first.startswith("not an OMG graph") else f"not a valid OMG graph ({first})"
+        raise UsageError(f"{path}: {what}; write graphs with OMGraph.save") from None
+
+
+def _check_out(out: Path) -> None:
+    """Fail before drawing if ``out`` cannot be an image file."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder; give an image file such as omg.png")
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if out.suffix and out.suffix[1:].lower() not in kinds:
+        raise UsageError(f"--out {out}: unknown image type; valid: {', '.join(sorted(kinds))}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"--out {out}: cannot create its folder ({e})") from None
+    if not os.access(out.parent, os.W_OK):
+        raise UsageError(f"--out {out}: {out.parent} is not writable")
 
 
 if __name__ == "__main__":

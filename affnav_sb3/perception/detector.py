@@ -7,7 +7,9 @@ with the most pixels (the paper keeps the highest-confidence detection per class
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
+from numbers import Real
 
 import numpy as np
 
@@ -21,6 +23,22 @@ class DetectorNoise:
     miss_rate: float = 0.0
     box_jitter: float = 0.0
     false_positive_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        # numpy compares a rate of 1.5 or -1 without complaint: it would just act as 1 or 0.
+        for f in fields(self):
+            value = getattr(self, f.name)
+            ok = isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(value)
+            if f.name == "box_jitter":
+                if not ok or value < 0:
+                    raise ValueError(
+                        f"DetectorNoise.box_jitter must be a finite number >= 0 (a std in image "
+                        f"fractions), got {value!r}"
+                    )
+            elif not ok or not 0 <= value <= 1:
+                raise ValueError(
+                    f"DetectorNoise.{f.name} must be a probability in [0, 1], got {value!r}"
+                )
 
     def apply(self, det: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         det = det.copy()

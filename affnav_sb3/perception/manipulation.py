@@ -9,10 +9,17 @@ manipulation nodes of the graph: node ``i`` gets ``A_hat * P_i``.
 Training frames come from the dataset's navigation views, labelled with the manipulations whose
 target places are near (that labelling lives with the dataset code). This module only holds the
 model, its checkpoint format and a generic trainer :func:`train_classifier`.
+
+The same multi-label ResNet, with ``task="object_types"``, is the *generic frozen visual encoder*
+of every method's RGB branch: the stand-in for the paper's ImageNet ResNet-18, trained to say
+which object types are in view and nothing about affordances
+(:mod:`affnav_sb3.perception.train_encoder`). Its outputs are then object types, although the
+attribute keeps the name ``n_manipulations``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import tempfile
@@ -30,6 +37,8 @@ from affnav_sb3.perception.resnet import ResNet18
 
 CHECKPOINT_FORMAT = "affnav_sb3.manipulation_classifier"
 CHECKPOINT_VERSION = 1
+#: What a checkpoint's outputs mean: manipulations (F_Mani) or object types (the generic encoder).
+TASKS = ("manipulation", "object_types")
 
 #: Width used on CPU machines (16/32/64/128 channels); the paper's network is width 1.0.
 CPU_WIDTH = 0.25
@@ -48,6 +57,7 @@ class ManipulationClassifier(nn.Module):
     :param width: ResNet channel multiplier (1.0 = standard ResNet-18, 0.25 = CPU size).
     :param manipulations: optional names of the outputs, kept in the checkpoint.
     :param zero_init_residual: see :class:`~affnav_sb3.perception.resnet.ResNet18`.
+    :param task: one of :data:`TASKS`, what the outputs mean.
     """
 
     def __init__(
@@ -56,8 +66,12 @@ class ManipulationClassifier(nn.Module):
         width: float = CPU_WIDTH,
         manipulations: Sequence[str] | None = None,
         zero_init_residual: bool = True,
+        task: str = "manipulation",
     ) -> None:
         super().__init__()
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
+        self.task = task
         if n_manipulations < 1:
             raise ValueError(f"n_manipulations must be >= 1, got {n_manipulations}")
         if manipulations is not None and len(manipulations) != n_manipulations:
@@ -162,6 +176,7 @@ def save_classifier(
         "n_manipulations": model.n_manipulations,
         "width": model.width,
         "manipulations": model.manipulations,
+        "task": model.task,
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "metrics": _plain(metrics or {}),
     }
@@ -174,6 +189,15 @@ def save_classifier(
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def checkpoint_sha256(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a checkpoint file: what run configs and feature tables record."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -194,6 +218,7 @@ def load_classifier(path: str | os.PathLike[str]) -> ManipulationClassifier:
         int(payload["n_manipulations"]),
         width=float(payload["width"]),
         manipulations=payload.get("manipulations"),
+        task=payload.get("task", "manipulation"),
     )
     model.load_state_dict(payload["state_dict"])
     return model.eval()
@@ -274,6 +299,7 @@ def train_classifier(
     weight_decay: float = 1e-4,
     width: float = CPU_WIDTH,
     manipulations: Sequence[str] | None = None,
+    task: str = "manipulation",
     pos_weight: Sequence[float] | None = None,
     augment: bool = True,
     seed: int = 0,
@@ -319,7 +345,7 @@ def train_classifier(
     gen = th.Generator().manual_seed(seed)
     with th.random.fork_rng(devices=[]):
         th.manual_seed(seed)
-        model = ManipulationClassifier(n_d, width=width, manipulations=manipulations)
+        model = ManipulationClassifier(n_d, width=width, manipulations=manipulations, task=task)
     # Normalisation statistics from the training frames (sub-sampled: a mean needs few).
     sample = x[th.randperm(len(x), generator=gen)[:2048]].float() / 255.0
     model.mean.copy_(sample.mean(dim=(0, 2, 3)))

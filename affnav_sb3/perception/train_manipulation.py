@@ -21,6 +21,7 @@ from affnav_sb3.planning import MANIPULATIONS
 
 LABEL_RADIUS = 0.5  # metres: two grid steps around a target place
 FRAME_SIZE = 64
+MIN_OBJECT_PIXELS = 4  # an object type is "in view" with at least this many pixels at 64 px
 
 
 def place_labels(record: dict, radius: float = LABEL_RADIUS) -> np.ndarray:
@@ -36,17 +37,22 @@ def place_labels(record: dict, radius: float = LABEL_RADIUS) -> np.ndarray:
     return labels
 
 
-def frames_and_labels(dataset: Path, split: str, limit: int, seed: int):
-    """Sample up to ``limit`` (frame, label) pairs from one split's scenes (cached frames)."""
+def frames_and_labels(
+    dataset: Path, split: str, limit: int, seed: int, labeller=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample up to ``limit`` (frame, label) pairs from one split's scenes (cached frames).
+
+    :param labeller: ``(record, states, instance_maps) -> (n, C)`` labels; by default the
+        manipulation labels of :func:`place_labels`.
+    """
     from affnav_sb3.benchmark.episodes import grid_for
     from affnav_sb3.envs.affordance_nav import Dataset
     from affnav_sb3.envs.frames import CacheBackend
+    from affnav_sb3.perception.detector import detector_for_scene
     from affnav_sb3.world.scene import HORIZONS, ROTATIONS
 
     data = Dataset.load(dataset)
     scenes = [r for r in data.scenes.values() if r["split"] == split]
-    from affnav_sb3.perception.detector import detector_for_scene
-
     cache = CacheBackend(Path(dataset), FRAME_SIZE, lambda rec: detector_for_scene(rec, data.tools))
     rng = np.random.default_rng(seed)
     per_state = len(ROTATIONS) * len(HORIZONS)
@@ -54,42 +60,99 @@ def frames_and_labels(dataset: Path, split: str, limit: int, seed: int):
     quota = max(limit // max(len(scenes), 1), 1)
     for rec in scenes:
         grid = grid_for(rec["floorplan"])
-        labels = place_labels(rec)
-        states = rng.choice(grid.n_states, size=min(quota, grid.n_states), replace=False)
-        rgb = cache._load(rec)[0]
-        xs.append(np.asarray(rgb[np.sort(states)]))
-        ys.append(labels[np.sort(states) // per_state])
+        states = np.sort(rng.choice(grid.n_states, size=min(quota, grid.n_states), replace=False))
+        rgb, inst, _ = cache._load(rec)
+        xs.append(np.asarray(rgb[states]))
+        if labeller is None:
+            ys.append(place_labels(rec)[states // per_state])
+        else:
+            ys.append(labeller(rec, states, np.asarray(inst[states])))
     return np.concatenate(xs), np.concatenate(ys)
 
 
-def main(argv: list[str] | None = None) -> None:
+def object_type_names(dataset: Path) -> list[str]:
+    """The object types of a dataset's scenes, sorted: the generic encoder's outputs."""
+    from affnav_sb3.envs.affordance_nav import Dataset
+
+    data = Dataset.load(dataset)
+    return sorted({o["type"] for r in data.scenes.values() for o in r["objects"]})
+
+
+def object_labeller(types: list[str], min_pixels: int = MIN_OBJECT_PIXELS):
+    """Multi-hot "which object types are in view" labels from instance maps: no affordance or
+    manipulation information, as an ImageNet classifier has none."""
+    column = {t: k for k, t in enumerate(types)}
+
+    def label(record: dict, states: np.ndarray, instance: np.ndarray) -> np.ndarray:
+        cols = np.full(max(o["id"] for o in record["objects"]) + 1, -1)
+        for o in record["objects"]:
+            cols[o["id"]] = column.get(o["type"], -1)
+        out = np.zeros((len(states), len(types)), dtype=np.float32)
+        for k, inst in enumerate(instance):
+            ids, counts = np.unique(inst[inst >= 0], return_counts=True)
+            c = cols[ids[(counts >= min_pixels) & (ids < len(cols))]]
+            out[k, c[c >= 0]] = 1.0
+        return out
+
+    return label
+
+
+def run(argv: list[str] | None, task: str) -> None:
+    """The CLI of both frozen networks: the manipulation classifier and the generic encoder.
+
+    :param task: ``"manipulation"`` or ``"object_types"``.
+    """
     from affnav_sb3.perception.manipulation import save_classifier, train_classifier
 
-    ap = argparse.ArgumentParser(description="Train the manipulation classifier.")
+    what = "manipulation classifier" if task == "manipulation" else "generic visual encoder"
+    ap = argparse.ArgumentParser(description=f"Train the {what}.")
     ap.add_argument("--dataset", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True, help="checkpoint file (.pt)")
     ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--train-frames", type=int, default=12_000)
     ap.add_argument("--val-frames", type=int, default=3_000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = ap.parse_args(argv)
+    for flag, value in (("--epochs", args.epochs), ("--train-frames", args.train_frames)):
+        if value < 1:
+            sys.exit(f"error: {flag} {value}: must be >= 1")
+    if args.val_frames < 1:
+        sys.exit(f"error: --val-frames {args.val_frames}: must be >= 1 (val mAP picks the epoch)")
     if not (args.dataset / "manifest.json").is_file():
         sys.exit(
             f"error: no dataset at {args.dataset}; build one with: python -m "
             f"affnav_sb3.collect --preset small --out {args.dataset}"
         )
-    x, y = frames_and_labels(args.dataset, "train", args.train_frames, args.seed)
-    vx, vy = frames_and_labels(args.dataset, "val", args.val_frames, args.seed + 1)
+    if task == "manipulation":
+        names, labeller = list(MANIPULATIONS), None
+    else:
+        names = object_type_names(args.dataset)
+        labeller = object_labeller(names)
+    x, y = frames_and_labels(args.dataset, "train", args.train_frames, args.seed, labeller)
+    vx, vy = frames_and_labels(args.dataset, "val", args.val_frames, args.seed + 1, labeller)
     print(
-        f"{len(x)} train / {len(vx)} val frames; positive share per manipulation: "
-        + ", ".join(f"{m} {p:.2f}" for m, p in zip(MANIPULATIONS, y.mean(0)))
+        f"{len(x)} train / {len(vx)} val frames; {len(names)} outputs, mean positive share "
+        f"{float(y.mean()):.3f}"
     )
     model, metrics = train_classifier(
-        x, y, vx, vy, epochs=args.epochs, seed=args.seed, manipulations=list(MANIPULATIONS)
+        x,
+        y,
+        vx,
+        vy,
+        epochs=args.epochs,
+        seed=args.seed,
+        manipulations=names,
+        task=task,
+        progress=not args.no_progress,
     )
     save_classifier(model, args.out, metrics)
-    ap_ = ", ".join(f"{m} {v:.3f}" for m, v in zip(MANIPULATIONS, metrics["val_ap"]))
-    print(f"val mAP {metrics['val_map']:.3f} (per manipulation: {ap_}); saved {args.out}")
+    per = ", ".join(f"{m} {v:.3f}" for m, v in zip(names, metrics["val_ap"]) if v == v)
+    print(f"{what}: val mAP {metrics['val_map']:.3f} (AP per output: {per}); saved {args.out}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    run(argv, "manipulation")
 
 
 if __name__ == "__main__":

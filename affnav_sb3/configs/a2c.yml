@@ -1,0 +1,17 @@
+# rl-zoo format, keyed by env id. A2C stands in for the paper's A3C; the values follow the paper
+# and SAVN: Adam lr 1e-4, gamma 0.99, GAE lambda 1.0, entropy 0.01, value coefficient 0.5, and
+# 12 parallel envs (the paper's 12 agents). The OMG extractor is added by affnav_sb3.train (or by
+# a2c_omg.py for rl_zoo3), because a YAML policy_kwargs string cannot name a custom class.
+AffNav/AffordanceNav-v0:
+  n_envs: 12
+  # The cpu budget: 1M steps (the paper trains far longer; see README for the measured time).
+  n_timesteps: !!float 1e6
+  policy: MultiInputPolicy
+  learning_rate: !!float 1e-4
+  n_steps: 20
+  gamma: 0.99
+  gae_lambda: 1.0
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(optimizer_class=th.optim.Adam, optimizer_kwargs=dict(eps=1e-5))"
