@@ -46,7 +46,7 @@ class ModelAgent:
             base = env.unwrapped
             check_dataset(self.model, base.data.root, env.observation_space)
             extractor = self.model.policy.features_extractor
-            if features and hasattr(extractor, "attach_feature_table"):
+            if features and hasattr(extractor, "frozen_networks"):
                 from affnav_sb3.features import attach
 
                 attach(extractor, base.data.root, base.size)

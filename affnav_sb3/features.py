@@ -5,15 +5,16 @@
 SAVN never runs its ResNet while training: it reads one pre-extracted feature map per grid
 state. This module does the same for any extractor with the
 :class:`~affnav_sb3.extractors.frozen.FrozenFeatures` mixin. It runs the extractor's own
-:meth:`frozen_rows` over every frame of the dataset's frame cache, in the dataset's frame order
-(the env's ``frame_index``), and writes one float32 row per frame to a ``.npy`` file beside the
-frames. ``train``, ``evaluate`` and ``experiments`` build the table lazily on first use.
+:meth:`network_rows` over every frame of the dataset's frame cache, in the dataset's frame order
+(the env's ``frame_index``), and writes one float32 row per frame, one ``.npy`` per scene, beside
+the frames. ``train``, ``evaluate`` and ``experiments`` build each scene's rows on first use.
 
-A table is named and checked by the dataset manifest's SHA-256 and the extractor's
-``frozen_key`` (its frozen weights, output layout and frame size), and it carries a SHA-256
-sidecar checked once per process, as the frame cache does. So features of another classifier or
-of another dataset version are never read. One writer at a time builds a table, under a file
-lock; the others wait and then read it.
+A table holds one frozen network's outputs. It is named and checked by the dataset manifest's
+SHA-256 and the network's ``network_key`` (its weights, output layout and frame size), and it
+carries a SHA-256 sidecar checked once per process, as the frame cache does. So features of
+another classifier or of another dataset version are never read. Extractors that use the same
+network share its table. One writer at a time builds a scene's rows, under a file lock; the
+others wait and then read them.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from __future__ import annotations
 import argparse
 import fcntl
 import hashlib
-import json
 import logging
 import os
 import sys
@@ -39,86 +39,146 @@ from affnav_sb3.perception.detector import detector_for_scene
 
 log = logging.getLogger(__name__)
 BATCH = 256
-_OPEN: dict[str, np.ndarray] = {}
+_VERIFIED: dict[str, np.ndarray] = {}
 
 
-def table_path(dataset: str | os.PathLike[str], key: str, image_size: int) -> Path:
-    """Where the table of one (dataset version, frozen networks, frame size) lives.
+def table_dir(dataset: str | os.PathLike[str], network: str, key: str, image_size: int) -> Path:
+    """Where the table of one (dataset version, frozen network, frame size) lives.
 
-    :param key: the extractor's ``frozen_key``.
+    :param network: the network's name in the extractor (``classifier``, ``encoder``, ...).
+    :param key: its ``network_key``.
     """
     root = Path(dataset).expanduser().resolve()
     manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
-    return root / "features" / f"{manifest[:16]}_{key[:16]}_{image_size}.npy"
+    return root / "features" / f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
 
 
-def feature_table(
-    dataset: str | os.PathLike[str], extractor, image_size: int = 64, progress: bool = True
-) -> np.ndarray:
-    """The memory-mapped ``(n_frames, frozen_dim)`` table of ``extractor`` on ``dataset``,
-    built first if it does not exist yet.
+class FeatureTable:
+    """The ``(n_frames, network_dim)`` rows of one frozen network's outputs, in frame order.
+
+    Stored as one memory-mapped ``.npy`` per scene with a SHA-256 sidecar, built on first use
+    of the scene (like the frame cache), so a run that reads a few scenes computes only those.
+    Indexing with an integer array gathers rows across scenes.
 
     :param dataset: dataset folder.
     :param extractor: a features extractor with the ``FrozenFeatures`` mixin.
+    :param network: the name of one of its frozen networks.
     :param image_size: the env's frame size.
-    :param progress: show a progress bar while building.
+    :param progress: show a progress bar while a scene is computed.
     """
-    path = table_path(dataset, extractor.frozen_key, image_size)
-    if str(path) in _OPEN:
-        return _OPEN[str(path)]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # a second builder waits, then finds the table
-        if not path.with_suffix(".json").is_file():
-            _build(Path(dataset), extractor, image_size, path, progress)
-    meta = json.loads(path.with_suffix(".json").read_text())
-    if meta.get("frozen_key") != extractor.frozen_key or sha256_file(path) != meta.get("sha256"):
-        raise DatasetError(
-            f"feature table {path} does not match its {path.with_suffix('.json').name}; "
-            f"delete both and rerun (tables are rebuilt lazily)"
+
+    def __init__(
+        self,
+        dataset: str | os.PathLike[str],
+        extractor,
+        network: str,
+        image_size: int = 64,
+        progress: bool = True,
+    ) -> None:
+        self.root = Path(dataset).expanduser().resolve()
+        self.data = Dataset.load(self.root)
+        self.extractor, self.size, self.progress = extractor, int(image_size), progress
+        self.network = network
+        self.key = extractor.network_key(network)
+        self.folder = table_dir(self.root, network, self.key, self.size)
+        self.names = list(self.data.manifest["scenes"])
+        self.offsets = np.array([self.data.frame_offsets[n] for n in self.names] + [self.n_frames])
+        self._scenes: dict[int, np.ndarray] = {}
+
+    @property
+    def n_frames(self) -> int:
+        return self.data.n_frames
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n_frames, int(self.extractor.network_dim(self.network)))
+
+    ndim = 2
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __getitem__(self, index: np.ndarray) -> np.ndarray:
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        out = np.empty((len(index), self.shape[1]), dtype=np.float32)
+        which = np.searchsorted(self.offsets, index, side="right") - 1
+        for k in np.unique(which):
+            sel = which == k
+            out[sel] = self.scene(int(k))[index[sel] - self.offsets[k]]
+        return out
+
+    def scene(self, k: int) -> np.ndarray:
+        """The rows of the ``k``-th scene (manifest order), built and checked on first use."""
+        if k not in self._scenes:
+            name = self.names[k]
+            path = self.folder / f"{name}.npy"
+            if str(path) not in _VERIFIED:
+                sha = path.with_suffix(".sha256")
+                self.folder.mkdir(parents=True, exist_ok=True)
+                with open(path.with_suffix(".lock"), "w") as lock:
+                    fcntl.flock(lock, fcntl.LOCK_EX)  # another builder waits, then reads it
+                    if not sha.is_file():
+                        self._build(name, path)
+                if sha.read_text().split() != [self.key, sha256_file(path)]:
+                    raise DatasetError(
+                        f"feature table {path} does not match {sha.name}; delete {self.folder} "
+                        "and rerun (tables are rebuilt lazily)"
+                    )
+                _VERIFIED[str(path)] = np.load(path, mmap_mode="r")
+            self._scenes[k] = _VERIFIED[str(path)]
+        return self._scenes[k]
+
+    def build_all(self, splits: tuple[str, ...] = ("train", "val", "test")) -> None:
+        """Compute (or check) every scene of ``splits`` now, with a progress bar over scenes,
+        so that training does not pause at each scene's first visit."""
+        todo = [k for k, n in enumerate(self.names) if self.data.scenes[n]["split"] in splits]
+        for k in tqdm(todo, desc="frozen features", unit="scene", disable=not self.progress):
+            self.scene(k)
+
+    def _build(self, name: str, path: Path) -> None:
+        cache = CacheBackend(self.root, self.size, lambda r: detector_for_scene(r, self.data.tools))
+        rgb = cache._load(self.data.scenes[name])[0]
+        rows = np.empty((len(rgb), self.shape[1]), dtype=np.float32)
+        bar = tqdm(
+            total=len(rgb),
+            desc=f"{self.network} features {name}",
+            unit="frame",
+            leave=False,
+            disable=not self.progress,
+            mininterval=2,
         )
-    table = np.load(path, mmap_mode="r")
-    _OPEN[str(path)] = table
-    return table
-
-
-def attach(extractor, dataset: str | os.PathLike[str], image_size: int = 64) -> np.ndarray:
-    """Build (if needed) and attach the table of ``extractor`` on ``dataset``; return it."""
-    table = feature_table(dataset, extractor, image_size)
-    extractor.attach_feature_table(table, extractor.frozen_key)
-    return table
-
-
-def _build(root: Path, extractor, size: int, path: Path, progress: bool) -> None:
-    data = Dataset.load(root)
-    cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
-    tmp = path.with_name(f".tmp.{path.name}")
-    out = np.lib.format.open_memmap(
-        tmp, mode="w+", dtype=np.float32, shape=(data.n_frames, extractor.frozen_dim)
-    )
-    bar = tqdm(total=data.n_frames, desc="frozen features", unit="frame", disable=not progress)
-    for name in data.manifest["scenes"]:
-        rgb = cache._load(data.scenes[name])[0]
-        start = data.frame_offsets[name]
         for i in range(0, len(rgb), BATCH):
             # Exactly what SB3's preprocess_obs hands the extractor: uint8 / 255 as float32.
             x = th.as_tensor(np.asarray(rgb[i : i + BATCH])).float() / 255.0
-            out[start + i : start + i + len(x)] = extractor.frozen_rows(x).numpy()
+            rows[i : i + len(x)] = self.extractor.network_rows(self.network, x).numpy()
             bar.update(len(x))
-    bar.close()
-    out.flush()
-    del out
-    os.replace(tmp, path)
-    meta = {
-        "frozen_key": extractor.frozen_key,
-        "layout": {k: list(v) for k, v in extractor.frozen_layout.items()},
-        "n_frames": data.n_frames,
-        "image_size": size,
-        "manifest": str(root / "manifest.json"),
-        "sha256": sha256_file(path),
-    }
-    write_atomic(path.with_suffix(".json"), json.dumps(meta, indent=1) + "\n")
-    log.info("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
+        bar.close()
+        tmp = path.with_name(f".tmp.{path.name}")
+        np.save(tmp, rows)
+        os.replace(tmp, path)
+        write_atomic(path.with_suffix(".sha256"), f"{self.key} {sha256_file(path)}\n")
+        log.debug("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
+
+
+def attach(
+    extractor,
+    dataset: str | os.PathLike[str],
+    image_size: int = 64,
+    progress: bool = True,
+    build: tuple[str, ...] = (),
+) -> list[FeatureTable]:
+    """Attach the (lazily built) feature tables of every frozen network of ``extractor``.
+
+    :param build: splits whose scenes are computed now rather than at their first visit.
+    """
+    tables = []
+    for name in extractor.frozen_networks:
+        table = FeatureTable(dataset, extractor, name, image_size, progress)
+        if build:
+            table.build_all(build)
+        extractor.attach_feature_table(name, table, table.key)
+        tables.append(table)
+    return tables
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -127,16 +187,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dataset", type=Path, help="dataset folder (default: the model's)")
     ap.add_argument("--image-size", type=int, default=64)
     args = ap.parse_args(argv)
-    from affnav_sb3.models import load_model, model_dataset
+    from affnav_sb3.models import UsageError, load_model, model_dataset
 
     try:
         model = load_model(args.model)
         dataset = args.dataset or model_dataset(model)
-        table = feature_table(dataset, model.policy.features_extractor, args.image_size)
-    except (ValueError, FileNotFoundError, DatasetError) as e:
+        extractor = model.policy.features_extractor
+        if not hasattr(extractor, "frozen_networks"):
+            raise UsageError(f"{args.model}'s extractor has no frozen networks")
+        tables = attach(extractor, dataset, args.image_size, build=("train", "val", "test"))
+    except (ValueError, FileNotFoundError, DatasetError, UsageError) as e:
         sys.exit(f"error: {e}")
-    mb = table.nbytes / 1e6
-    print(f"{table.shape[0]} frames x {table.shape[1]} floats ({mb:.0f} MB)")
+    for t in tables:
+        mb = t.shape[0] * t.shape[1] * 4 / 1e6
+        print(f"{t.network}: {t.shape[0]} frames x {t.shape[1]} floats ({mb:.0f} MB) in {t.folder}")
 
 
 if __name__ == "__main__":
@@ -158,7 +222,7 @@ class FeatureTableCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         extractor = self.model.policy.features_extractor
-        if hasattr(extractor, "attach_feature_table"):
+        if hasattr(extractor, "frozen_networks"):
             attach(extractor, self.dataset, self.image_size)
 
     def _on_step(self) -> bool:

@@ -454,7 +454,8 @@ def train(args: argparse.Namespace) -> dict:
     if args.features == "table":
         from affnav_sb3.features import attach
 
-        attach(model.policy.features_extractor, dataset, env.observation_space["rgb"].shape[-1])
+        size = env.observation_space["rgb"].shape[-1]
+        attach(model.policy.features_extractor, dataset, size, progress, build=("train", "val"))
     eval_env = make_vec_env(
         args.env, n_envs=1, seed=args.seed + 1000, env_kwargs={**eval_kwargs, "split": "val"}
     )
@@ -486,8 +487,10 @@ def train(args: argparse.Namespace) -> dict:
         tb_log_name="run",
         **learn_kwargs,
     )
-    saver.save(model)
-    if not evaluator.history or evaluator.history[-1][0] != model.num_timesteps:
+    if saver.save_freq:
+        saver.save(model)
+    last_eval = evaluator.history[-1][0] if evaluator.history else None
+    if evaluator.eval_freq and last_eval != model.num_timesteps:
         evaluator.evaluate(model)  # the final model is a candidate too
     _save_atomic(model, run / "final_model.zip")
     result = {

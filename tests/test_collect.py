@@ -12,7 +12,7 @@ import pytest
 from affnav_sb3.benchmark import store
 from affnav_sb3.benchmark.affordances import Affordance, candidate_affordances, parse_affordance
 from affnav_sb3.benchmark.mining import SceneMiner
-from affnav_sb3.collect import collect, preset_scenes
+from affnav_sb3.collect import UsageError, collect, preset_scenes
 from affnav_sb3.planning import Planner
 from affnav_sb3.world.floorplans import floorplan_names
 from affnav_sb3.world.scene import Scene
@@ -56,8 +56,23 @@ def test_interrupted_build_resumes_to_identical_dataset(tiny_dataset, tmp_path):
 
 
 def test_not_empty_without_resume(tiny_dataset):
-    with pytest.raises(SystemExit, match="--resume"):
+    with pytest.raises(UsageError, match="--resume"):
         collect("tiny", tiny_dataset, quiet=True)
+
+
+def test_resume_of_a_complete_build_changes_nothing(tiny_dataset, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("frames"))
+    before = {p.name: p.read_bytes() for p in copy.glob("*.json")}
+    collect("tiny", copy, resume=True, quiet=True)
+    assert {p.name: p.read_bytes() for p in copy.glob("*.json")} == before
+    # A stray file, such as the classifier that training writes into the dataset, stays out of
+    # the manifest: retraining it must not make the dataset count as corrupt.
+    (copy / "manipulation_classifier.pt").write_bytes(b"weights")
+    collect("tiny", copy, resume=True, quiet=True)
+    assert (copy / "manifest.json").read_bytes() == before["manifest.json"]
+    (copy / "manipulation_classifier.pt").write_bytes(b"retrained")
+    store.load_manifest(copy)
 
 
 def test_unknown_preset():

@@ -8,6 +8,7 @@ import pytest
 
 from affnav_sb3.perception.embeddings import (
     MANIPULATION_VERBS,
+    UnknownWordError,
     WordVectors,
     load_word_vectors,
     required_vocabulary,
@@ -84,6 +85,73 @@ def test_unknown_word_in_shipped_table_raises_with_suggestions(shipped: WordVect
         shipped.word("toastr")
     with pytest.raises(KeyError, match="zzyzx"):
         shipped.type_vector("ZzyzxLamp")
+
+
+@pytest.mark.parametrize("name", ["Oven", "Pizza", "PizzaOven"])
+def test_unknown_word_names_the_ways_to_supply_vectors(shipped: WordVectors, name: str) -> None:
+    with pytest.raises(UnknownWordError) as err:
+        shipped.phrases(["Heat", name, "Bread"])
+    text = str(err.value)
+    assert text.startswith("no word vector for 'oven'" if "Oven" in name else "no word vector")
+    assert "'pizza'" in text or name == "Oven"
+    assert "\n" not in text and not text.startswith("'")  # one line, not a quoted KeyError repr
+    for option in ("load_word_vectors(GLOVE_TXT)", "WordVectors.from_mapping({word: vector})",
+                   "WordVectors.from_array(words, array)", "from_sentence_transformer(words)",
+                   ".extended("):  # fmt: skip
+        assert option in text
+    assert isinstance(err.value, KeyError)  # what callers caught before
+
+
+def test_own_vocabulary_from_mapping_and_array(shipped: WordVectors) -> None:
+    oven, pizza = np.eye(384, dtype=np.float32)[:2]
+    mine = WordVectors.from_mapping({"Oven": oven, "pizza": pizza, "StoveBurner": pizza})
+    assert mine.strict and mine.dim == 384 and "oven" in mine
+    np.testing.assert_array_equal(mine.phrase("PizzaOven"), (oven + pizza) / 2)
+    # A whole name in the table is used as it is, not split into words.
+    np.testing.assert_array_equal(mine.phrase("StoveBurner"), pizza)
+    same = WordVectors.from_array(["oven", "pizza"], np.stack([oven, pizza]))
+    np.testing.assert_array_equal(same.word("Pizza"), pizza)
+    both = shipped.extended(mine)
+    assert len(both) == len(shipped) + 3  # oven, pizza and stoveburner are new; none lost
+    np.testing.assert_array_equal(both.phrase("Pizza"), pizza)
+    np.testing.assert_array_equal(both.word("bread"), shipped.word("bread"))
+    assert both.phrases(["Heat", "Oven"]).shape == (2, 384)
+    with pytest.raises(ValueError, match="384-d .* 3-d"):
+        shipped.extended({"oven": [1.0, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="one length"):
+        WordVectors.from_mapping({"a": [1.0, 0.0], "b": [1.0]})
+    with pytest.raises(ValueError, match="finite"):
+        WordVectors.from_array(["a"], [[np.nan, 1.0]])
+    with pytest.raises(ValueError, match="one row per word"):
+        WordVectors.from_array(["a", "b"], [[1.0, 0.0]])
+
+
+class _FakeEncoder:
+    """Stands in for a loaded sentence-transformers model (no model here can be downloaded)."""
+
+    def __init__(self) -> None:
+        self.calls: list[list[str]] = []
+
+    def encode(self, sentences: list[str], convert_to_numpy: bool = True) -> np.ndarray:
+        self.calls.append(list(sentences))
+        return np.array([[len(s), 1.0, 0.0] for s in sentences], dtype=np.float32)
+
+
+def test_from_sentence_transformer_with_a_loaded_model() -> None:
+    model = _FakeEncoder()
+    wv = WordVectors.from_sentence_transformer(["Oven", "pizza", "oven"], model=model)
+    assert wv.words == ["oven", "pizza"] and model.calls == [["oven"], ["pizza"]]  # one per call
+    np.testing.assert_allclose(wv.word("pizza"), np.array([5.0, 1.0, 0.0]) / np.sqrt(26))
+    np.testing.assert_allclose(np.linalg.norm(wv.phrases(["Oven", "Pizza"]), axis=1), 1.0)
+
+
+def test_from_sentence_transformer_without_the_package() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("sentence_transformers") is not None:
+        pytest.skip("sentence-transformers is installed")
+    with pytest.raises(ImportError, match="pip install sentence-transformers.*from_mapping"):
+        WordVectors.from_sentence_transformer(["oven"])
 
 
 def test_semantic_sanity(shipped: WordVectors) -> None:

@@ -268,12 +268,13 @@ def test_gradients_reach_trainables_and_never_the_frozen_classifier(
     ext = OMGExtractor(space, graph, **SMALL)
     ext.train()
     frozen_before = copy.deepcopy(ext.classifier.state_dict())
+    encoder_before = copy.deepcopy(ext.encoder.state_dict())
     trainable_before = {n: p.detach().clone() for n, p in ext.named_parameters() if p.requires_grad}
     opt = th.optim.Adam([p for p in ext.parameters() if p.requires_grad], lr=1e-2)
     out = ext(batch(space, 6))
     out.square().mean().backward()
     for name, p in ext.named_parameters():
-        if name.startswith("classifier."):
+        if name.startswith(("classifier.", "encoder.")):
             assert not p.requires_grad and p.grad is None, name
         else:
             assert p.requires_grad and p.grad is not None, name
@@ -281,6 +282,8 @@ def test_gradients_reach_trainables_and_never_the_frozen_classifier(
     opt.step()
     for name, value in ext.classifier.state_dict().items():  # weights and BN buffers
         assert th.equal(value, frozen_before[name]), name
+    for name, value in ext.encoder.state_dict().items():
+        assert th.equal(value, encoder_before[name]), name
     changed = [
         n
         for n, p in ext.named_parameters()
@@ -389,7 +392,8 @@ def test_policy_kwargs_are_plain_data(graph: OMGraph) -> None:
     assert kwargs["features_extractor_class"] is OMGExtractor
     fx = kwargs["features_extractor_kwargs"]
     assert fx["use_graph"] is True and fx["use_affordance"] is False
-    assert isinstance(fx["graph"]["node_vectors"], list)
+    # The graph travels as an OMGraph, whose repr is one short line (rl_zoo3 prints kwargs).
+    assert isinstance(fx["graph"], OMGraph) and len(repr(kwargs)) < 1000
     assert pickle.loads(pickle.dumps(kwargs)) == kwargs
 
 

@@ -99,6 +99,61 @@ def test_save_load_roundtrip_is_atomic_and_exact(tmp_path: Path) -> None:
     assert OMGraph.from_dict(json.loads(g.to_json())) == g
 
 
+def test_repr_is_short_and_names_the_content() -> None:
+    import hashlib
+    import pickle
+    import pprint
+
+    g = random_graph()
+    digest = hashlib.sha256(
+        json.dumps(g.to_dict(), sort_keys=True, separators=(",", ":")).encode()
+    ).hexdigest()
+    assert g.sha256 == digest
+    assert repr(g) == f"OMGraph(5 manipulations, 7 tools, 6 targets, sha256={digest[:12]})"
+    # rl_zoo3 pprints its hyperparameters: a graph in them must stay one short line.
+    assert (
+        pprint.pformat({"policy_kwargs": {"graph": g}})
+        == f"{{'policy_kwargs': {{'graph': {g!r}}}}}"
+    )
+    # Equal content, equal hash; any change, another one; pickling and to_dict are untouched.
+    assert random_graph().sha256 == g.sha256
+    assert pickle.loads(pickle.dumps(g)) == g and pickle.loads(pickle.dumps(g)).sha256 == g.sha256
+    assert OMGraph.from_dict(g.to_dict()).sha256 == g.sha256
+    assert random_graph(seed=1).sha256 != g.sha256
+    h = OMGraph.from_dict(g.to_dict())
+    h.cooccurrence[0, 0] += 0.5
+    assert h.sha256 != g.sha256
+    h = OMGraph.from_dict({**g.to_dict(), "meta": {"a": 1, "b": 2}})
+    assert h.sha256 == OMGraph.from_dict({**g.to_dict(), "meta": {"b": 2, "a": 1}}).sha256
+    assert set(g.to_dict()) == {
+        "format", "version", "manipulations", "tools", "targets", "cooccurrence",
+        "interaction", "node_vectors", "meta",
+    }  # fmt: skip
+
+
+def test_from_counts_with_loaded_word_vectors() -> None:
+    from affnav_sb3.perception.embeddings import WordVectors, load_word_vectors
+
+    wv = load_word_vectors()
+    args = (["Heat"], ["Microwave", "StoveBurner"], ["Bread"], [[1, 1]], [1], [[1, 0]])
+    g = OMGraph.from_counts(*args, word_vectors=wv)  # what the docstring suggests
+    for name, vector in zip(g.node_names, g.node_vectors, strict=True):
+        np.testing.assert_array_equal(vector, wv.phrase(name))
+    # A name outside the shipped vocabulary: one clear line naming the ways to add vectors.
+    args = (["Heat"], ["Oven"], ["Pizza"], [[1]], [1], [[1]])
+    with pytest.raises(KeyError) as err:
+        OMGraph.from_counts(*args, word_vectors=wv)
+    text = str(err.value)
+    assert "'oven', 'pizza'" in text and "\n" not in text
+    for option in ("load_word_vectors(", "from_mapping", "from_array", "from_sentence_transformer"):
+        assert option in text
+    assert "affnav_sb3.perception.embeddings and rerun" not in text  # no editing the package
+    mine = WordVectors.from_mapping({"oven": np.ones(wv.dim), "pizza": -np.ones(wv.dim)})
+    g = OMGraph.from_counts(*args, word_vectors=wv.extended(mine))
+    np.testing.assert_array_equal(g.node_vectors[0], wv.phrase("Heat"))
+    np.testing.assert_array_equal(g.node_vectors[2], -np.ones(wv.dim))
+
+
 def test_from_counts_with_word_vector_table() -> None:
     names = ["Heat", "Microwave", "Bread"]
     table = {n: v for n, v in zip(names, hashed_word_vectors(names, 4), strict=True)}
@@ -152,9 +207,32 @@ def test_hashed_word_vectors_are_deterministic_unit_vectors() -> None:
 
 
 # ------------------------------------------------------------------------------------ GCN
-def test_gcn_presets_are_three_layers() -> None:
-    assert GCN_PRESETS["paper"] == (1024, 1024, 512)
-    assert all(len(w) == 3 for w in GCN_PRESETS.values())
+@pytest.mark.parametrize("preset", sorted(GCN_PRESETS))
+def test_gcn_preset_gives_the_extractor_its_layers(preset: str) -> None:
+    from gymnasium import spaces
+
+    from affnav_sb3.extractors import OMGExtractor
+
+    assert GCN_PRESETS["paper"] == (1024, 1024, 512)  # §3.1 (3)
+    g = random_graph()
+    space = spaces.Dict(
+        rgb=spaces.Box(0, 255, (3, 64, 64), np.uint8),
+        affordance=spaces.MultiDiscrete([g.n_manipulations, g.n_targets]),
+        detections=spaces.Box(0.0, 1.0, (g.n_tools, 5), np.float32),
+    )
+    small = dict(appearance_dim=8, semantic_dim=8, rgb_dim=8, hidden_dim=8)
+    ext = OMGExtractor(space, g, gcn_preset=preset, **small)
+    # The network that is built, not the table: three layers of the preset's widths, chained,
+    # the first also taking the word vectors, and a graph output of the last width.
+    widths = GCN_PRESETS[preset]
+    assert [layer.out_features for layer in ext.gcn.layers] == list(widths)
+    in_dims = [layer.weight.shape[0] for layer in ext.gcn.layers]
+    assert in_dims == [ext.visual_dim + g.word_dim, *widths[:-1]]
+    out = ext.gcn(th.zeros(2, g.n_nodes, ext.visual_dim), th.as_tensor(g.node_vectors))
+    assert out.shape == (2, g.n_nodes, widths[-1])
+    assert ext.readout.in_features == widths[-1]
+    with pytest.raises(ValueError, match="cpu"):
+        OMGExtractor(space, g, gcn_preset="huge", **small)
 
 
 def test_gcn_is_permutation_equivariant() -> None:
@@ -226,6 +304,33 @@ def test_show_cli_writes_png(tmp_path: Path) -> None:
     assert (tmp_path / "b.png").stat().st_size > 1000
 
 
-def test_show_cli_reports_missing_graph(tmp_path: Path) -> None:
-    with pytest.raises(SystemExit):
-        show_main(["--dataset", str(tmp_path), "--out", str(tmp_path / "x.png")])
+def test_show_cli_reports_missing_graph(tmp_path: Path, capsys) -> None:
+    assert show_main(["--dataset", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: no graph file at {tmp_path}")
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("{not json", "is not valid JSON"),
+        ("[1, 2]", "not an OMG graph: a JSON list"),
+        ('{"tools": ["A"]}', "not an OMG graph: no manipulations, targets"),
+        ('{"format": "other"' + ', "x": 1}', "not an OMG graph: no"),
+    ],
+)
+def test_show_cli_reports_malformed_graph(tmp_path: Path, capsys, text: str, message: str):
+    (tmp_path / "g.json").write_text(text)
+    assert show_main(["--graph", str(tmp_path / "g.json"), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "OMGraph.save" in err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_show_cli_reports_unwritable_out(tmp_path: Path, capsys) -> None:
+    random_graph().save(tmp_path / "graph.json")
+    (tmp_path / "a_file").write_text("")
+    for out, message in ((tmp_path / "a_file" / "x.png", "cannot create"), (tmp_path, "folder")):
+        assert show_main(["--dataset", str(tmp_path), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--out {out}" in err and message in err

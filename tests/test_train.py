@@ -127,7 +127,12 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
         capture_output=True,
         text=True,
         timeout=600,
-        env={**os.environ, "AFFNAV_HOME": str(tmp_path / "home"), "AFFNAV_CLASSIFIER": "none"},
+        env={
+            **os.environ,
+            "AFFNAV_HOME": str(tmp_path / "home"),
+            "AFFNAV_CLASSIFIER": "none",
+            "AFFNAV_ENCODER": "none",
+        },
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert (

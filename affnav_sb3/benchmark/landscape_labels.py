@@ -36,6 +36,10 @@ Hand conventions:
 - **slice**: the hand holds a Knife, because :func:`~affnav_sb3.world.interactions.slice_object`
   (as AI2-THOR) needs a knife in hand.
 
+Labels are of the dataset's initial scene states. Variants randomise open states but spawn
+every toggleable object off, so ``toggle_off`` never succeeds there and that channel is all
+negative (its AP is undefined) until scenes with switched-on objects are labelled.
+
 Reading the frame cache: this data layer must not import :mod:`affnav_sb3.envs`, so
 :func:`load_scene_frames` replicates only the cache's path naming
 (``DIR/frames/<scene>_<size>.{rgb,inst}.npy`` with a ``.sha256`` sidecar, written by

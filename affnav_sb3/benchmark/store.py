@@ -169,9 +169,9 @@ def load_manifest(root: Path, verify: bool = True) -> dict:
             f"{manifest.get('generator_version')}, this affnav_sb3 needs {FORMAT_VERSION}/"
             f"{GENERATOR_VERSION}; {rebuild_hint(root, preset, fresh=True)}"
         )
-    # An earlier collect skipped files by their absolute path, so under a hidden folder
-    # (~/.cache, the default) it hashed none. Only there is an empty "files"
-    # accepted, with the scenes checked against their DONE hashes; anywhere else it is tampering.
+    # An earlier collect skipped files by their absolute path, so under a hidden folder (~/.cache,
+    # the default) it hashed none. Only there is an empty "files" accepted, with the scenes
+    # checked against their DONE hashes; anywhere else it is tampering.
     legacy = manifest.get("files") == {} and _in_hidden_folder(root)
     _check_schema(manifest, path, rebuild_hint(root, preset), legacy)
     hashes = manifest["files"]

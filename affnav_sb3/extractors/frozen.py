@@ -6,11 +6,12 @@ Three pieces:
 - :func:`frozen_network` rebuilds a network from a *spec*: plain data (architecture, the
   checkpoint's path and SHA-256) that SB3 can pickle into ``model.zip``. The weights travel in
   the zip's ``state_dict``, so a saved model loads after its checkpoint file has moved;
-- :class:`FrozenFeatures`, a mixin that lets an extractor read its frozen outputs from an
-  offline *feature table* (one row per cached frame, written by ``python -m
+- :class:`FrozenFeatures`, a mixin that lets an extractor read its frozen outputs from offline
+  *feature tables* (one row per cached frame and frozen network, written by ``python -m
   affnav_sb3.features``) instead of computing them, as SAVN reads its pre-extracted ResNet
-  features. The table is data keyed by :attr:`FrozenFeatures.frozen_key`, a hash of the frozen
-  weights, the output layout and the frame size, so a table of another network is refused.
+  features. A table is data keyed by :meth:`FrozenFeatures.network_key`, a hash of the
+  network's weights, its output layout and the frame size, so a table of another network is
+  refused, and extractors that use the same network share its table.
 
 The route (why it is built this way): the AffNav env adds a ``frame_index`` entry to every
 observation, the frame's row in the dataset's frame order. An extractor with an attached table
@@ -221,109 +222,133 @@ def _flat(t: th.Tensor) -> th.Tensor:
     return t.reshape(t.shape[0], -1)
 
 
-class FrozenFeatures:
-    """Mixin for an extractor whose frozen networks can be read from an offline table.
+def resnet_outputs(net: ManipulationClassifier, rgb: th.Tensor, stage: int) -> dict[str, th.Tensor]:
+    """The outputs of a frozen multi-label ResNet that extractors read, one fixed set per
+    network, so that every extractor using the same network shares one feature table:
+    ``map`` (last stage), ``stage_map`` (stage ``stage``, for RoI pooling), ``a_hat``
+    (penultimate features) and ``logits``."""
+    maps, a_hat, logits = net.forward_maps(rgb)
+    return {"map": maps[-1], "stage_map": maps[stage - 1], "a_hat": a_hat, "logits": logits}
 
-    The class implements :meth:`compute_frozen` (frame -> named frozen outputs) and calls
-    :meth:`_init_frozen` once its frozen networks exist. :meth:`frozen_outputs` then returns
-    the same dict from the table (``frame_index`` in the observation and a table attached) or
-    from the frame.
+
+class FrozenFeatures:
+    """Mixin for an extractor whose frozen networks can be read from offline tables.
+
+    The extractor implements :meth:`network_outputs` (network name, frames -> that network's
+    named outputs) and calls :meth:`_init_frozen` once its frozen networks exist. Each network
+    has its own table, keyed by :meth:`network_key` (its weights, its output layout, the frame
+    shape), so extractors that share a network share its table. :meth:`frozen_outputs` returns
+    ``{network: {output: tensor}}`` from the tables (``frame_index`` in the observation and a
+    table attached) or from the frame.
     """
 
     frozen_networks: dict[str, FrozenModule]
-    frozen_layout: dict[str, tuple[int, ...]]
+    frozen_layouts: dict[str, dict[str, tuple[int, ...]]]
 
     def _init_frozen(
         self, networks: dict[str, FrozenModule], image_shape: Sequence[int], cache_size: int
     ) -> None:
         self.frozen_networks = networks
-        self.frozen_cache = FrozenOutputCache(cache_size)
+        self._caches = {name: FrozenOutputCache(cache_size) for name in networks}
         self._image_shape = tuple(int(s) for s in image_shape)
-        self._table: np.ndarray | None = None
-        self._frozen_key: str | None = None
+        self._tables: dict[str, Any] = {}
+        self._keys: dict[str, str] = {}
         with th.no_grad():
-            sample = self.compute_frozen(th.zeros(1, *self._image_shape))
-        self.frozen_layout = {k: tuple(v.shape[1:]) for k, v in sample.items()}
+            x = th.zeros(1, *self._image_shape)
+            self.frozen_layouts = {
+                name: {k: tuple(v.shape[1:]) for k, v in self.network_outputs(name, x).items()}
+                for name in networks
+            }
         self._weights_pending = False
 
-    def compute_frozen(self, rgb: th.Tensor) -> dict[str, th.Tensor]:
-        """Named frozen outputs ``{name: (B, ...)}`` of ``(B, 3, H, W)`` frames in [0, 1]."""
+    def network_outputs(self, name: str, rgb: th.Tensor) -> dict[str, th.Tensor]:
+        """Named outputs ``{output: (B, ...)}`` of frozen network ``name`` on frames in [0, 1]."""
         raise NotImplementedError
 
-    @property
-    def frozen_dim(self) -> int:
-        """Width of one table row: every frozen output, flattened and concatenated."""
-        return int(sum(int(np.prod(s)) for s in self.frozen_layout.values()))
+    def network_config(self, name: str) -> Any:
+        """Settings other than weights that change a network's outputs (hashed into its key)."""
+        return None
 
-    @property
-    def frozen_key(self) -> str:
-        """SHA-256 of the frozen weights, the output layout and the frame shape."""
-        if self._frozen_key is None:
+    def network_dim(self, name: str) -> int:
+        """Width of one table row of network ``name``: its outputs flattened and concatenated."""
+        return int(sum(int(np.prod(s)) for s in self.frozen_layouts[name].values()))
+
+    def network_key(self, name: str) -> str:
+        """SHA-256 of network ``name``'s weights, output layout, settings and the frame shape."""
+        if name not in self._keys:
             h = hashlib.sha256()
-            h.update(repr((self._image_shape, sorted(self.frozen_layout.items()))).encode())
-            h.update(repr(self.frozen_config()).encode())
-            for name in sorted(self.frozen_networks):
-                for k, v in sorted(self.frozen_networks[name].state_dict().items()):
-                    h.update(f"{name}.{k}".encode())
-                    h.update(v.detach().cpu().contiguous().numpy().tobytes())
-            self._frozen_key = h.hexdigest()
-        return self._frozen_key
+            layout = sorted(self.frozen_layouts[name].items())
+            h.update(repr((name, self._image_shape, layout, self.network_config(name))).encode())
+            for k, v in sorted(self.frozen_networks[name].state_dict().items()):
+                h.update(k.encode())
+                h.update(v.detach().cpu().contiguous().numpy().tobytes())
+            self._keys[name] = h.hexdigest()
+        return self._keys[name]
 
-    def frozen_config(self) -> dict[str, Any]:
-        """Settings other than weights that change the frozen outputs (hashed into the key)."""
-        return {}
+    def attach_feature_table(self, name: str, table: Any, key: str | None = None) -> None:
+        """Read network ``name``'s outputs from ``table`` (``(n_frames, network_dim)`` rows,
+        e.g. a :class:`~affnav_sb3.features.FeatureTable`) for observations with
+        ``frame_index``; None detaches it.
 
-    def attach_feature_table(self, table: np.ndarray | None, key: str | None = None) -> None:
-        """Read frozen outputs from ``table`` (``(n_frames, frozen_dim)`` float32, e.g. a
-        memmap) for observations with ``frame_index``; None detaches it.
-
-        :param key: the table's :attr:`frozen_key`; a different one is refused.
+        :param key: the table's :meth:`network_key`; a different one is refused.
         """
         if table is not None:
-            if key != self.frozen_key:
+            if key != self.network_key(name):
                 raise ValueError(
-                    f"feature table was computed by other frozen networks (key {str(key)[:12]}, "
-                    f"this extractor's {self.frozen_key[:12]}); rebuild it with python -m "
-                    "affnav_sb3.features"
+                    f"feature table of {name!r} was computed by other frozen networks (key "
+                    f"{str(key)[:12]}, this extractor's {self.network_key(name)[:12]}); rebuild "
+                    "it with python -m affnav_sb3.features"
                 )
-            if table.ndim != 2 or table.shape[1] != self.frozen_dim:
+            if table.ndim != 2 or table.shape[1] != self.network_dim(name):
                 raise ValueError(
-                    f"feature table has shape {table.shape}, expected (n, {self.frozen_dim})"
+                    f"feature table of {name!r} has shape {table.shape}, expected "
+                    f"(n, {self.network_dim(name)})"
                 )
-        self._table = table
-
-    @property
-    def feature_table(self) -> np.ndarray | None:
-        return self._table
+            self._tables[name] = table
+        else:
+            self._tables.pop(name, None)
 
     def _weights_loaded(self, module: nn.Module, incompatible: Any) -> None:
         self._weights_pending = False
-        self._frozen_key = None
+        self._keys.clear()
 
-    def frozen_outputs(self, obs: Mapping[str, th.Tensor], rgb_key: str) -> dict[str, th.Tensor]:
-        """The named frozen outputs of a batch of observations, from the table or the frame."""
+    def frozen_outputs(
+        self, obs: Mapping[str, th.Tensor], rgb_key: str
+    ) -> dict[str, dict[str, th.Tensor]]:
+        """Every frozen network's named outputs for a batch, from its table or the frame."""
         if self._weights_pending:
             raise RuntimeError(
                 "the frozen networks have no weights: their checkpoint is gone and no saved "
                 "model was loaded; load the model.zip, or pass existing checkpoint paths"
             )
-        if self._table is not None and FRAME_KEY in obs:
-            index = obs[FRAME_KEY].reshape(-1).to(th.int64).cpu().numpy()
-            rows = th.from_numpy(np.asarray(self._table[index], dtype=np.float32))
-            rows = rows.to(obs[rgb_key].device)
-            out, start = {}, 0
-            for name, shape in self.frozen_layout.items():
-                n = int(np.prod(shape))
-                out[name] = rows[:, start : start + n].reshape(-1, *shape)
-                start += n
-            return out
-        names = list(self.frozen_layout)
-        values = self.frozen_cache(
-            obs[rgb_key], lambda x: [v.contiguous() for v in self.compute_frozen(x).values()]
-        )
-        return dict(zip(names, values, strict=True))
+        out = {}
+        index = None
+        for name, layout in self.frozen_layouts.items():
+            table = self._tables.get(name)
+            if table is not None and FRAME_KEY in obs:
+                if index is None:
+                    index = obs[FRAME_KEY].reshape(-1).to(th.int64).cpu().numpy()
+                rows = th.from_numpy(np.asarray(table[index], dtype=np.float32))
+                rows = rows.to(obs[rgb_key].device)
+                parts, start = {}, 0
+                for key, shape in layout.items():
+                    n = int(np.prod(shape))
+                    parts[key] = rows[:, start : start + n].reshape(-1, *shape)
+                    start += n
+                out[name] = parts
+            else:
+                values = self._caches[name](
+                    obs[rgb_key],
+                    lambda x, n=name: [v.contiguous() for v in self.network_outputs(n, x).values()],
+                )
+                out[name] = dict(zip(layout, values, strict=True))
+        return out
 
     @th.no_grad()
-    def frozen_rows(self, rgb: th.Tensor) -> th.Tensor:
-        """Table rows ``(B, frozen_dim)`` of frames (what the table builder stores)."""
-        return th.cat([_flat(v) for v in self.compute_frozen(rgb).values()], dim=1)
+    def network_rows(self, name: str, rgb: th.Tensor) -> th.Tensor:
+        """Table rows ``(B, network_dim)`` of network ``name`` (what a table stores)."""
+        return th.cat([_flat(v) for v in self.network_outputs(name, rgb).values()], dim=1)
+
+    def clear_frozen_caches(self) -> None:
+        for cache in self._caches.values():
+            cache.clear()

@@ -67,6 +67,7 @@ from affnav_sb3.extractors.frozen import (
     FrozenOutputCache,
     frozen_network,
     network_spec,
+    resnet_outputs,
 )
 from affnav_sb3.extractors.heads import ConvMapHead, NatureCNN, roi_average_pool
 from affnav_sb3.graph.gcn import GCN, GCN_PRESETS
@@ -300,7 +301,7 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         if rgb_branch == "cnn":
             self.rgb: nn.Module = NatureCNN(image_shape, rgb_dim)
         else:
-            self.rgb = ConvMapHead(self.frozen_layout["rgb_map"], rgb_dim)
+            self.rgb = ConvMapHead(self.frozen_layouts[rgb_branch]["map"], rgb_dim)
 
         # --- the graph (only built when an ablation reads it) ------------------------------
         if self.uses_gcn:
@@ -328,7 +329,7 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
             was_pending, self._weights_pending = self._weights_pending, False
             fused = self.fuse(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
             self._weights_pending = was_pending
-        self.frozen_cache.clear()  # the random sample is no observation
+        self.clear_frozen_caches()  # the random sample is no observation
         self.fused_dim = int(fused.shape[1])
         if hidden_dim:
             self.hidden: nn.Module = nn.Sequential(nn.Linear(self.fused_dim, hidden_dim), nn.ReLU())
@@ -339,38 +340,29 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
 
     @property
     def classifier_cache(self) -> FrozenOutputCache:
-        """The memo of frozen outputs computed from frames (an alias kept for old callers)."""
-        return self.frozen_cache
+        """The memo of the classifier's outputs computed from frames."""
+        return self._caches["classifier"]
 
     # ------------------------------------------------------------------------------ parts
-    def compute_frozen(self, rgb: th.Tensor) -> dict[str, th.Tensor]:
-        """Every frozen output this extractor reads, from frames ``(B, 3, H, W)`` in [0, 1]:
-        ``rgb_map`` (the RGB branch's conv map) and, with the graph, ``appearance_map`` (the
-        classifier's stage map that tool boxes are RoI-pooled on), ``a_hat`` and ``logits``."""
-        out: dict[str, th.Tensor] = {}
+    def network_outputs(self, name: str, rgb: th.Tensor) -> dict[str, th.Tensor]:
+        """A frozen network's outputs on frames ``(B, 3, H, W)`` in [0, 1] (see
+        :func:`~affnav_sb3.extractors.frozen.resnet_outputs`): the RGB branch reads ``map``,
+        the graph reads the classifier's ``stage_map`` (RoI-pooled), ``a_hat`` and ``logits``."""
         with th.no_grad():
-            if self.encoder is not None:
-                out["rgb_map"] = self.encoder.module.forward_maps(rgb)[0][-1]
-            if self.classifier is not None:
-                maps, a_hat, logits = self.classifier.module.forward_maps(rgb)
-                if self.rgb_branch == "classifier":
-                    out["rgb_map"] = maps[-1]
-                if self.uses_gcn:
-                    out["appearance_map"] = maps[self.appearance_stage - 1]
-                    out["a_hat"], out["logits"] = a_hat, logits
+            out = resnet_outputs(self.frozen_networks[name].module, rgb, self.appearance_stage)
         # Contiguous NCHW, so table rows, cached rows and fresh rows all give the same results.
         return {k: v.contiguous() for k, v in out.items()}
 
-    def frozen_config(self) -> dict[str, Any]:
-        return {"rgb_branch": self.rgb_branch, "appearance_stage": self.appearance_stage}
+    def network_config(self, name: str) -> Any:
+        return {"stage": self.appearance_stage}
 
     def classify(self, rgb: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The classifier's frozen outputs for frames, computed (memoised).
 
-        :return: ``(appearance map (B, C, h, w), RGB-branch map, A_hat, logits)``.
+        :return: ``(stage map (B, C, h, w), last map, A_hat, logits)``.
         """
-        f = self.frozen_outputs({self.rgb_key: rgb}, self.rgb_key)
-        return f["appearance_map"], f.get("rgb_map"), f["a_hat"], f["logits"]
+        f = self.frozen_outputs({self.rgb_key: rgb}, self.rgb_key)["classifier"]
+        return f["stage_map"], f["map"], f["a_hat"], f["logits"]
 
     def tool_features(self, feature_map: th.Tensor, detections: th.Tensor) -> th.Tensor:
         """Tool-node visual features ``(B, T, 5 + appearance_dim)``: detection || projected

@@ -74,7 +74,8 @@ def _ensure_frames(dataset: Path) -> None:
     from affnav_sb3.benchmark import store
     from affnav_sb3.benchmark.landscape_labels import frame_paths
 
-    names = store.load_manifest(dataset, verify=False)["scenes"]
+    # The manifest was checked already by the caller; only its scene list is needed here.
+    names = store.read_json(dataset, "manifest.json")["scenes"]
     missing = [n for n in names if not frame_paths(dataset, n, FRAME_SIZE)[2].is_file()]
     if missing:
         from affnav_sb3.collect import render_frames
@@ -102,7 +103,6 @@ def main(argv: list[str] | None = None) -> None:
 
     t0 = time.perf_counter()
     try:
-        store.load_manifest(args.dataset)
         _ensure_frames(args.dataset)
         train = sample_landscape(
             args.dataset, "train", args.frames, args.seed, FRAME_SIZE, not args.quiet

@@ -1,0 +1,317 @@
+"""The two frozen networks in every model, offline feature tables, self-contained models, and the
+training flags that choose them (each flag is shown to change what it says)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import yaml
+
+import affnav_sb3  # noqa: F401
+from affnav_sb3.benchmark.episodes import stratified_subset
+from affnav_sb3.extractors import OMGExtractor
+from affnav_sb3.graph import OMGraph
+from affnav_sb3.models import UsageError, check_dataset
+from affnav_sb3.perception.manipulation import load_classifier
+
+TINY_TRAIN = ["--epochs", "1", "--train-frames", "96", "--val-frames", "48", "--no-progress"]
+
+
+@pytest.fixture(scope="session")
+def frozen_nets(tiny_dataset, tmp_path_factory) -> dict[str, Path]:
+    """A trained manipulation classifier and generic encoder of the tiny dataset (tiny runs)."""
+    from affnav_sb3.perception import train_encoder, train_manipulation
+
+    out = tmp_path_factory.mktemp("frozen")
+    paths = {"classifier": out / "clf.pt", "encoder": out / "enc.pt"}
+    train_manipulation.main(
+        ["--dataset", str(tiny_dataset), "--out", str(paths["classifier"])] + TINY_TRAIN
+    )
+    train_encoder.main(
+        ["--dataset", str(tiny_dataset), "--out", str(paths["encoder"])] + TINY_TRAIN
+    )
+    return paths
+
+
+def smallest_scene(dataset: Path, split: str) -> str:
+    """The scene of a split with the fewest agent states: feature tables build per scene."""
+    from affnav_sb3.envs.affordance_nav import Dataset
+
+    data = Dataset.load(dataset)
+    names = [n for n, r in data.scenes.items() if r["split"] == split]
+    if split != "train":  # a fixed split's env needs episodes in the scene
+        names = [n for n in names if any(e["scene"] == n for e in data.episodes[split])]
+    offsets = data.frame_offsets
+    order = list(data.manifest["scenes"]) + [""]
+    size = {n: offsets[order[order.index(n) + 1]] - offsets[n] for n in names}
+    return min(names, key=size.get)
+
+
+def _extractor(env, tiny_dataset, nets, **kw) -> OMGExtractor:
+    return OMGExtractor(
+        env.observation_space,
+        OMGraph.load(tiny_dataset / "graph.json"),
+        classifier_path=str(nets["classifier"]),
+        encoder_path=str(nets["encoder"]),
+        **kw,
+    )
+
+
+def test_encoder_knows_object_types_not_manipulations(frozen_nets) -> None:
+    enc, clf = load_classifier(frozen_nets["encoder"]), load_classifier(frozen_nets["classifier"])
+    assert enc.task == "object_types" and clf.task == "manipulation"
+    assert "Fridge" in enc.manipulations and "Heat" not in enc.manipulations
+    assert clf.manipulations == ["Heat", "Cool", "Wash", "Put", "Store"]
+
+
+@pytest.mark.parametrize("split", ["train", "val", "test"])
+def test_table_rows_equal_live_outputs(split, tiny_dataset, frozen_nets) -> None:
+    from affnav_sb3.features import FeatureTable
+
+    scene = smallest_scene(tiny_dataset, split)
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split=split, scenes=[scene])
+    ext = _extractor(env, tiny_dataset, frozen_nets)
+    obs, _ = env.reset(seed=3)
+    frames, index = [], []
+    rng = np.random.default_rng(0)
+    for _ in range(24):
+        frames.append(obs["rgb"])
+        index.append(int(obs["frame_index"][0]))
+        obs, _, term, trunc, _ = env.step(int(rng.integers(5)))  # never Done
+        if term or trunc:
+            obs, _ = env.reset()
+    x = th.as_tensor(np.stack(frames)).float() / 255.0
+    tables = {
+        n: FeatureTable(tiny_dataset, ext, n, 64, progress=False) for n in ext.frozen_networks
+    }
+    assert set(tables) == {"classifier", "encoder"}
+    for name, table in tables.items():
+        live = ext.network_rows(name, x).numpy()
+        np.testing.assert_allclose(table[np.array(index)], live, atol=1e-6, rtol=0)
+    # Attached, the extractor reads the table and gives the same features as from frames.
+    batch = {k: th.as_tensor(np.stack([v] * 2)) for k, v in obs.items()}
+    from stable_baselines3.common.preprocessing import preprocess_obs
+
+    batch = preprocess_obs(batch, env.observation_space)
+    with th.no_grad():
+        from_frames = ext(batch)
+        for name, table in tables.items():
+            ext.attach_feature_table(name, table, table.key)
+        from_table = ext(batch)
+    th.testing.assert_close(from_table, from_frames, atol=1e-5, rtol=1e-5)
+
+
+def test_a_table_of_other_networks_is_refused(tiny_dataset, frozen_nets) -> None:
+    from affnav_sb3.features import FeatureTable
+
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
+    trained = _extractor(env, tiny_dataset, frozen_nets)
+    untrained = OMGExtractor(env.observation_space, tiny_dataset / "graph.json")
+    assert trained.network_key("classifier") != untrained.network_key("classifier")
+    table = FeatureTable(tiny_dataset, untrained, "classifier", 64, progress=False)  # lazy: unbuilt
+    with pytest.raises(ValueError, match="other frozen networks"):
+        trained.attach_feature_table("classifier", table, table.key)
+    # The rgb ablation shares the OMG model's encoder, so both read one encoder table.
+    rgb = _extractor(env, tiny_dataset, frozen_nets, use_graph=False, use_affordance=False)
+    assert rgb.network_key("encoder") == trained.network_key("encoder")
+
+
+def test_a2c_gives_the_same_losses_from_table_and_from_frames(tiny_dataset, frozen_nets) -> None:
+    from stable_baselines3 import A2C
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from affnav_sb3.extractors import omg_policy_kwargs
+    from affnav_sb3.features import attach
+
+    scene = [smallest_scene(tiny_dataset, "train")]
+    runs = []
+    for route in ("table", "live"):
+        env = make_vec_env(
+            "AffNav/AffordanceNav-v0",
+            n_envs=2,
+            seed=0,
+            env_kwargs={"dataset": str(tiny_dataset), "scenes": scene},
+        )
+        kwargs = omg_policy_kwargs(
+            tiny_dataset / "graph.json",
+            classifier_path=frozen_nets["classifier"],
+            encoder_path=frozen_nets["encoder"],
+        )
+        model = A2C("MultiInputPolicy", env, n_steps=8, seed=0, policy_kwargs=kwargs)
+        if route == "table":
+            attach(model.policy.features_extractor, tiny_dataset, 64, progress=False)
+        model.learn(48)
+        runs.append(
+            (
+                {k: v for k, v in model.logger.name_to_value.items() if k.startswith("train/")},
+                th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]),
+            )
+        )
+    (losses_t, params_t), (losses_l, params_l) = runs
+    assert losses_t.keys() == losses_l.keys() and "train/policy_loss" in losses_t
+    for k in losses_t:
+        assert losses_t[k] == pytest.approx(losses_l[k], rel=1e-4, abs=1e-6), k
+    th.testing.assert_close(params_t, params_l, atol=1e-5, rtol=1e-5)
+
+
+def _train(tiny_dataset, logs, *extra) -> Path:
+    from affnav_sb3.train import build_parser, train
+
+    args = build_parser().parse_args(
+        ["--dataset", str(tiny_dataset), "-f", str(logs), "-n", "64", "--n-envs", "2"]
+        + ["--eval-freq", "64", "--eval-episodes", "2", "--no-progress", "--features", "live"]
+        + ["-params", "n_steps:16", *extra]
+    )
+    return Path(train(args)["run"])
+
+
+def test_trained_model_holds_its_checkpoints_and_describes_itself(
+    tiny_dataset, frozen_nets, tmp_path
+) -> None:
+    import shutil
+
+    clf, enc = tmp_path / "clf.pt", tmp_path / "enc.pt"
+    shutil.copy(frozen_nets["classifier"], clf)
+    shutil.copy(frozen_nets["encoder"], enc)
+    run = _train(tiny_dataset, tmp_path / "logs", "--classifier", str(clf), "--encoder", str(enc))
+    cfg = yaml.safe_load((run / "config.yml").read_text())
+    from affnav_sb3.perception.manipulation import checkpoint_sha256
+
+    record = cfg["extractor_config"]["kwargs"]
+    assert record["classifier"]["sha256"] == checkpoint_sha256(clf)
+    assert record["encoder"]["sha256"] == checkpoint_sha256(enc)
+    assert record["graph_sha256"] == OMGraph.load(tiny_dataset / "graph.json").sha256
+    assert cfg["package_version"] == affnav_sb3.__version__ and len(cfg["manifest_sha256"]) == 64
+    assert (run / "config.yml").stat().st_size < 20_000  # the graph is referenced, not inlined
+
+    from affnav_sb3.models import load_model
+
+    model = load_model(run / "final_model.zip")
+    ext = model.policy.features_extractor
+    for net, path in ((ext.classifier, clf), (ext.encoder, enc)):
+        want = load_classifier(path).for_inference().state_dict()
+        got = net.module.state_dict()
+        assert want.keys() == got.keys()
+        for k in want:  # the frozen weights in the model are the checkpoint's, unchanged
+            assert th.equal(want[k], got[k]), k
+
+    clf.unlink()
+    enc.unlink()
+    code = (
+        "import numpy as np, affnav_sb3\n"
+        "from affnav_sb3.models import load_model\n"
+        f"m = load_model({str(run / 'final_model.zip')!r})\n"
+        "m.observation_space.seed(0)\n"
+        "o = m.observation_space.sample()\n"
+        "print('action', int(m.predict(o)[0]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "AFFNAV_HOME": str(tmp_path / "nowhere")},
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "action" in out.stdout
+
+
+def test_classifier_none_is_recorded_and_untrained(tiny_dataset, tmp_path) -> None:
+    run = _train(tiny_dataset, tmp_path, "--classifier", "none", "--encoder", "none")
+    record = yaml.safe_load((run / "config.yml").read_text())["extractor_config"]["kwargs"]
+    assert record["classifier"] == {"choice": "none (untrained, seeded)"}
+    assert record["encoder"] == {"choice": "none (untrained, seeded)"}
+
+
+def test_rgb_branch_and_extractor_flags_choose_the_networks(tiny_dataset, tmp_path) -> None:
+    from affnav_sb3.models import load_model
+
+    run = _train(tiny_dataset, tmp_path / "a", "--rgb-branch", "classifier", "--classifier", "none")
+    ext = load_model(run / "final_model.zip").policy.features_extractor
+    assert ext.encoder is None and ext.classifier is not None and ext.rgb_branch == "classifier"
+    run = _train(tiny_dataset, tmp_path / "b", "--extractor", "rgb", "--encoder", "none")
+    ext = load_model(run / "final_model.zip").policy.features_extractor
+    assert ext.classifier is None and ext.encoder is not None and not ext.uses_gcn
+    record = yaml.safe_load((run / "config.yml").read_text())["extractor_config"]["kwargs"]
+    assert record["classifier"] == "not used"
+
+
+def test_word_vectors_reach_the_graph_and_the_semantic_branch(tiny_dataset, tmp_path) -> None:
+    from affnav_sb3.models import load_model
+    from affnav_sb3.perception.embeddings import load_word_vectors
+
+    shipped = load_word_vectors()
+    rng = np.random.default_rng(0)
+    glove = tmp_path / "glove.txt"
+    glove.write_text(
+        "".join(f"{w} {' '.join(f'{v:.4f}' for v in rng.normal(size=8))}\n" for w in shipped.words)
+    )
+    run = _train(tiny_dataset, tmp_path, "--word-vectors", str(glove), "--classifier", "none")
+    ext = load_model(run / "final_model.zip").policy.features_extractor
+    assert ext.node_vectors.shape[1] == 8 and ext.manipulation_vectors.shape[1] == 8
+    assert ext.semantic[0].in_features == 16
+
+
+def test_minus_one_disables_eval_and_save(tiny_dataset, tmp_path) -> None:
+    run = _train(
+        tiny_dataset, tmp_path, "--eval-freq", "-1", "--save-freq", "-1", "--classifier", "none"
+    )
+    assert not (run / "checkpoints").exists() and not (run / "evaluations.npz").exists()
+    assert (run / "final_model.zip").is_file()
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--classifier", "/does/not/exist.pt"], "--classifier /does/not/exist.pt: no such file"),
+        (["--encoder", "/nope.pt"], "--encoder /nope.pt: no such file"),
+        (["--rgb-branch", "vit"], "unknown --rgb-branch 'vit'; valid: encoder, classifier, cnn"),
+        (["-n", "0"], "-n 0: must be >= 1"),
+        (["--n-envs", "0"], "--n-envs 0: must be >= 1"),
+        (["--num-threads", "0"], "--num-threads 0: must be >= 1"),
+        (["--device", "bogus"], "unknown --device 'bogus'"),
+    ],
+)
+def test_bad_frozen_and_size_flags_are_one_line(flags, message, tiny_dataset, tmp_path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "affnav_sb3.train", "--dataset", str(tiny_dataset)]
+        + ["-f", str(tmp_path), "--no-progress", *flags],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("error: " + message)
+
+
+def test_a_model_refuses_a_dataset_with_another_graph(tiny_dataset, tmp_path) -> None:
+    class Model:
+        affnav = {"dataset": "A", "graph_sha256": "0" * 64, "affordances_sha256": "1" * 64}
+
+    with pytest.raises(UsageError, match="another graph"):
+        check_dataset(Model(), tiny_dataset)
+    from affnav_sb3.models import dataset_identity
+
+    Model.affnav = dataset_identity(tiny_dataset)
+    check_dataset(Model(), tiny_dataset)  # its own dataset is accepted
+
+
+def test_stratified_subset_covers_every_manipulation_and_scene(tiny_dataset) -> None:
+    from affnav_sb3.benchmark.store import read_jsonl
+
+    episodes = read_jsonl(tiny_dataset, "episodes/val.jsonl")
+    picked = stratified_subset(episodes, 20)
+    assert len(picked) == 20 and picked == sorted(set(picked))
+    sub = [episodes[k] for k in picked]
+    assert {e["scene"] for e in sub} == {e["scene"] for e in episodes}
+    for m in {e["manipulation"] for e in episodes}:
+        share = sum(e["manipulation"] == m for e in episodes) / len(episodes)
+        assert abs(sum(e["manipulation"] == m for e in sub) - 20 * share) <= 1
+    assert stratified_subset(episodes, 10_000) == list(range(len(episodes)))
