@@ -53,6 +53,8 @@ class AffNavEvalCallback(BaseCallback):
         self.n_episodes, self.eval_freq = n_episodes, eval_freq
         self.best_sr, self.best_spl, self.best_step = -1.0, 0.0, 0
         self.history: list[tuple[int, float, float]] = []
+        # Val SR per manipulation at each evaluation (NaN where the subset has none): Fig. 5b.
+        self.per_manipulation: dict[str, list[float]] = {m: [] for m in MANIPULATIONS}
         self._t, self._steps = time.time(), 0
         self._rollout: list[dict] = []
         path = self.run / "evaluations.npz"
@@ -61,8 +63,15 @@ class AffNavEvalCallback(BaseCallback):
             self.history = list(
                 zip(d["timesteps"].tolist(), d["success_rate"].tolist(), d["spl"].tolist())
             )
+            for m in MANIPULATIONS:
+                key = f"sr_{m.lower()}"
+                saved = d[key].tolist() if key in d.files else []
+                self.per_manipulation[m] = saved + [float("nan")] * (len(self.history) - len(saved))
             if resume_step is not None:
-                self.history = [h for h in self.history if h[0] <= resume_step]
+                keep = [h[0] <= resume_step for h in self.history]
+                self.history = [h for h, k in zip(self.history, keep) if k]
+                for m, v in self.per_manipulation.items():
+                    self.per_manipulation[m] = [x for x, k in zip(v, keep) if k]
             if self.history:
                 k = int(np.argmax([h[1] for h in self.history]))
                 self.best_step, self.best_sr, self.best_spl = self.history[k]
@@ -121,13 +130,17 @@ class AffNavEvalCallback(BaseCallback):
                 self.logger.record(f"eval/sr_{m.lower()}", s["manipulations"][m]["sr"])
         step = model.num_timesteps
         self.history.append((step, sr, spl_))
+        for m in MANIPULATIONS:
+            n = s["manipulations"][m]["n"]
+            self.per_manipulation[m].append(s["manipulations"][m]["sr"] if n else float("nan"))
         if sr > self.best_sr:
             self.best_sr, self.best_spl, self.best_step = sr, spl_, step
             save_atomic(model, self.run / "best_model.zip")
             print(f"new best val SR {sr:.3f} (SPL {spl_:.3f}) at step {step}")
         t, a, b = zip(*self.history)
         tmp = self.run / ".evaluations.tmp.npz"
-        np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b))
+        per = {f"sr_{m.lower()}": np.array(v) for m, v in self.per_manipulation.items()}
+        np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b), **per)
         os.replace(tmp, self.run / "evaluations.npz")
         self.logger.dump(step)
         return s

@@ -30,14 +30,34 @@ POLICIES = {
     "ppo": "MultiInputPolicy",
     "recurrent_ppo": "MultiInputLstmPolicy",
 }
-#: ``--extractor`` -> the paper's ablation (Table 3) of the OMG extractor.
-EXTRACTORS = {"omg": "all", "rgb": "rgb", "graph": "graph", "affor": "affor"}
+#: ``--extractor`` -> the paper's ablation (Table 3) of the OMG extractor, or a baseline of
+#: Table 1 (OBJNAVIGATION, INTEXP) with its own extractor class.
+EXTRACTORS = {
+    "omg": "all",
+    "rgb": "rgb",
+    "graph": "graph",
+    "affor": "affor",
+    "objnav": "objnav",
+    "intexp": "intexp",
+}
 ENV_ID = "AffNav/AffordanceNav-v0"
 #: The shipped default hyperparameters (package data, so that a wheel install has them).
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: Checkpoints of the two frozen networks that ``auto`` trains once per dataset.
-FROZEN_FILES = {"classifier": "manipulation_classifier.pt", "encoder": "visual_encoder.pt"}
-FROZEN_KWARGS = ("classifier_path", "encoder_path")
+FROZEN_FILES = {
+    "classifier": "manipulation_classifier.pt",
+    "encoder": "visual_encoder.pt",
+    "landscape": "landscape.pt",
+}
+#: Extractor kwargs that are recorded in config.yml by hash or spec, not inlined.
+BULKY_KWARGS = (
+    "graph",
+    "classifier_path",
+    "encoder_path",
+    "landscape_path",
+    "prior",
+    "word_vectors",
+)
 
 
 def parse_params(items: list[str]) -> dict:
@@ -67,9 +87,32 @@ def load_hyperparams(algo: str, env_id: str, conf: Path | None) -> dict:
         raise UsageError(f"cannot read hyperparameters from {path}: {e}".splitlines()[0]) from None
     if table is None:
         raise UsageError(f"{path}: expected a YAML file keyed by env id")
+    if not isinstance(table, dict):
+        raise UsageError(
+            f"{path}: expected a YAML mapping keyed by env id, got {type(table).__name__}"
+        )
     if env_id not in table:
-        raise UsageError(f"{path} has no entry for {env_id}; it has {', '.join(table)}")
+        raise UsageError(f"{path} has no entry for {env_id}; it has {', '.join(map(str, table))}")
+    if not isinstance(table[env_id], dict):
+        raise UsageError(f"{path}: the entry of {env_id} must be a mapping of hyperparameters")
     return dict(table[env_id])
+
+
+def check_hyperparams(algo: str, hp: dict) -> None:
+    """Refuse unknown keys and non-numbers where the algorithm takes a number, in one line,
+    before any env or model is built (SB3 would fail deep inside, or silently)."""
+    import inspect
+
+    params = inspect.signature(algo_class(algo).__init__).parameters
+    valid = sorted(set(params) - {"self", "policy", "env", "_init_setup_model"})
+    bad = sorted(set(hp) - set(valid) - {"policy_kwargs"})
+    if bad:
+        raise UsageError(f"unknown hyperparameters {bad} for {algo}; valid: {', '.join(valid)}")
+    for key, value in hp.items():
+        default = params[key].default if key in params else None
+        number = isinstance(default, (int, float)) and not isinstance(default, bool)
+        if number and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise UsageError(f"hyperparameter {key}: {value!r} is not a number")
 
 
 def next_run_dir(log_folder: Path, algo: str, env_id: str, resume: bool) -> Path:
@@ -100,8 +143,8 @@ def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True
     ``auto`` -> the dataset's checkpoint, trained once (under a lock, so that parallel runs
     train it once); ``none`` -> None (an untrained network, the explicit ablation); else a path.
 
-    :param which: ``"classifier"`` (the manipulation classifier) or ``"encoder"`` (the generic
-        visual encoder).
+    :param which: ``"classifier"`` (the manipulation classifier), ``"encoder"`` (the generic
+        visual encoder) or ``"landscape"`` (INTEXP's interaction landscape).
     """
     if choice == "none":
         return None
@@ -118,10 +161,16 @@ def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True
         with open(path.with_suffix(".lock"), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             if not path.is_file():
-                cli = train_manipulation if which == "classifier" else train_encoder
                 print(f"training the {which} once for {dataset} -> {path}")
-                flags = [] if progress else ["--no-progress"]
-                cli.main(["--dataset", str(dataset), "--out", str(path), *flags])
+                if which == "landscape":
+                    from affnav_sb3.perception import train_landscape
+
+                    flags = [] if progress else ["--quiet"]
+                    train_landscape.main(["--dataset", str(dataset), "--out", str(path), *flags])
+                else:
+                    cli = train_manipulation if which == "classifier" else train_encoder
+                    flags = [] if progress else ["--no-progress"]
+                    cli.main(["--dataset", str(dataset), "--out", str(path), *flags])
     return str(path.resolve())
 
 
@@ -145,6 +194,7 @@ def extractor_setup(
     rgb_branch: str = "encoder",
     word_vectors: Path | None = None,
     progress: bool = True,
+    landscape: str = "auto",
 ) -> tuple[dict, dict]:
     """The policy kwargs of ``--extractor`` on a dataset, and their record for ``config.yml``.
 
@@ -162,27 +212,80 @@ def extractor_setup(
     if word_vectors is not None:
         graph = with_word_vectors(graph, word_vectors)
     ablation = EXTRACTORS[extractor]
+    if ablation in ("objnav", "intexp") and rgb_branch != "encoder":
+        raise UsageError(f"--extractor {extractor} reads the generic encoder; drop --rgb-branch")
     # Only the networks that a branch reads are trained and recorded.
-    needs_classifier = ablation != "rgb" or rgb_branch == "classifier"
+    needs_classifier = ablation not in ("rgb", "objnav", "intexp") or rgb_branch == "classifier"
     clf = resolve_frozen("classifier", classifier, dataset, progress) if needs_classifier else None
     enc = resolve_frozen("encoder", encoder, dataset, progress) if rgb_branch == "encoder" else None
-    kwargs = omg_policy_kwargs(
-        graph, classifier_path=clf, ablation=ablation, encoder_path=enc, rgb_branch=rgb_branch
-    )
+    extra: dict = {}
+    if ablation == "objnav":
+        kwargs, extra = _objnav_kwargs(dataset, graph, enc, word_vectors)
+    elif ablation == "intexp":
+        from affnav_sb3.extractors.intexp import intexp_policy_kwargs
+
+        land = resolve_frozen("landscape", landscape, dataset, progress)
+        kwargs = intexp_policy_kwargs(graph, encoder_path=enc, landscape_path=land)
+    else:
+        kwargs = omg_policy_kwargs(
+            graph, classifier_path=clf, ablation=ablation, encoder_path=enc, rgb_branch=rgb_branch
+        )
     ek = kwargs["features_extractor_kwargs"]
     record = {
-        "class": "OMGExtractor",
+        "class": kwargs["features_extractor_class"].__name__,
         "kwargs": {
-            **{
-                k: v for k, v in ek.items() if k not in ("graph", "classifier_path", "encoder_path")
-            },
+            **{k: v for k, v in ek.items() if k not in BULKY_KWARGS},
+            **extra,
             "graph_sha256": graph.sha256,
             "word_vectors": str(word_vectors) if word_vectors else "shipped MiniLM table",
-            "classifier": _frozen_record(classifier, ek["classifier_path"], needs_classifier),
-            "encoder": _frozen_record(encoder, ek["encoder_path"], rgb_branch == "encoder"),
+            "classifier": _frozen_record(classifier, ek.get("classifier_path"), needs_classifier),
+            "encoder": _frozen_record(encoder, ek.get("encoder_path"), rgb_branch == "encoder"),
         },
     }
+    if ablation == "intexp":
+        record["kwargs"]["landscape"] = _frozen_record(landscape, ek["landscape_path"], True)
     return kwargs, record
+
+
+def _objnav_kwargs(dataset: Path, graph, encoder: str | None, word_vectors: Path | None):
+    """OBJNAVIGATION's kwargs: its nodes are the encoder's object types, its adjacency the
+    co-visibility prior of the training scenes (the frame caches are rendered first)."""
+    import hashlib
+
+    from affnav_sb3.benchmark.object_prior import MIN_SHARE, MIN_VIEWS, object_prior
+    from affnav_sb3.extractors.objnav import objnav_policy_kwargs
+    from affnav_sb3.perception.embeddings import load_word_vectors
+    from affnav_sb3.perception.train_manipulation import object_type_names
+
+    _render_train_frames(dataset)
+    if encoder is None:
+        types = object_type_names(dataset)
+    else:
+        from affnav_sb3.perception.manipulation import load_checkpoint
+
+        types = list(load_checkpoint(encoder)["manipulations"])
+    prior = object_prior(dataset, types)
+    vectors = None if word_vectors is None else load_word_vectors(word_vectors).phrases(types)
+    kwargs = objnav_policy_kwargs(graph, encoder, prior, object_types=types, word_vectors=vectors)
+    record = {
+        "prior_sha256": hashlib.sha256(prior.tobytes()).hexdigest(),
+        "prior_rule": f"co-visible in >= {MIN_VIEWS} views and >= {MIN_SHARE:.0%} of the views "
+        "of the rarer type, over the training scenes",
+        "object_types": len(types),
+    }
+    return kwargs, record
+
+
+def _render_train_frames(dataset: Path) -> None:
+    from affnav_sb3.envs.affordance_nav import Dataset
+    from affnav_sb3.envs.frames import CacheBackend
+    from affnav_sb3.perception.detector import detector_for_scene
+
+    data = Dataset.load(dataset)
+    cache = CacheBackend(Path(dataset), 64, lambda rec: detector_for_scene(rec, data.tools))
+    for rec in data.scenes.values():
+        if rec["split"] == "train":
+            cache._load(rec)
 
 
 def _frozen_record(choice: str, spec: dict | None, used: bool) -> dict | str:
@@ -292,6 +395,12 @@ def build_parser() -> argparse.ArgumentParser:
         "DATASET/visual_encoder.pt; 'none' an untrained one (an ablation)",
     )
     ap.add_argument(
+        "--landscape",
+        default="auto",
+        help="INTEXP's interaction-landscape checkpoint (--extractor intexp); 'auto' uses (and "
+        "on first use trains) DATASET/landscape.pt; 'none' an untrained one",
+    )
+    ap.add_argument(
         "--features",
         default="table",
         choices=("table", "live"),
@@ -384,6 +493,7 @@ def train(args: argparse.Namespace) -> dict:
         policy = POLICIES["recurrent_ppo"]
     extra = hp.pop("policy_kwargs", "{}")
     extra = eval(extra, {"th": th, "nn": th.nn}) if isinstance(extra, str) else dict(extra)  # noqa: S307 - rl-zoo semantics
+    check_hyperparams(args.algo, hp)
     env_kwargs = parse_params(args.env_kwargs)
     eval_kwargs = env_kwargs if args.eval_env_kwargs is None else parse_params(args.eval_env_kwargs)
     progress = _show_progress(args)
@@ -402,6 +512,7 @@ def train(args: argparse.Namespace) -> dict:
         args.rgb_branch,
         args.word_vectors,
         progress,
+        args.landscape,
     )
     policy_kwargs = {**kwargs, **extra}
     run.mkdir(parents=True, exist_ok=True)

@@ -7,8 +7,11 @@ It prints
 1. the forward+backward time of a batch of 60 observations (A2C's 12 envs x n_steps 5) for
    the ``cpu`` and ``paper`` GCN presets (plus any ``--widths`` tried as 3-layer GCNs);
 2. A2C training throughput (env steps/s, whole ``learn`` loop) with 12 ``DummyVecEnv`` copies of
-   a cheap fake env that emits the AffNav observation contract, for OMGExtractor(cpu) and for
-   SB3's default ``CombinedExtractor`` in the same run, and their ratio.
+   a cheap fake env that emits the AffNav observation contract (with ``frame_index``), in the
+   same process and interleaved rounds: OMGExtractor(cpu) and (paper) reading their frozen
+   outputs from offline feature tables (as ``affnav_sb3.train`` does), OMGExtractor(cpu)
+   computing them live (the route before tables), and SB3's default ``CombinedExtractor``.
+   The last line is the ratio OMG(cpu, table) / CombinedExtractor (target >= 1.0).
 
 The graph has the size expected of the AffNav dataset (5 manipulations, 32 tool types, 60
 target types, 384-d word vectors) so the numbers transfer. The target that the ``cpu`` preset
@@ -57,11 +60,15 @@ def make_graph(n_tools: int = N_TOOLS, n_targets: int = N_TARGETS, seed: int = 0
     )
 
 
+POOL = 64
+
+
 def contract_space(n_tools: int = N_TOOLS, n_targets: int = N_TARGETS) -> spaces.Dict:
     return spaces.Dict(
         rgb=spaces.Box(0, 255, (3, IMAGE, IMAGE), np.uint8),
         affordance=spaces.MultiDiscrete([len(MANIPULATIONS), n_targets]),
         detections=spaces.Box(0.0, 1.0, (n_tools, 5), np.float32),
+        frame_index=spaces.Box(0.0, float(POOL - 1), (1,), np.float32),
     )
 
 
@@ -70,10 +77,10 @@ class FakeContractEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, seed: int = 0, pool: int = 64, horizon: int = 50) -> None:
+    def __init__(self, seed: int = 0, pool: int = POOL, horizon: int = 50) -> None:
         self.observation_space = contract_space()
         self.action_space = spaces.Discrete(6)
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(0)  # one frame pool for every env: the table's frames
         self._rgb = rng.integers(0, 256, (pool, 3, IMAGE, IMAGE), dtype=np.uint8)
         det = np.zeros((pool, N_TOOLS, 5), np.float32)
         seen = rng.random((pool, N_TOOLS)) < 0.15
@@ -82,12 +89,17 @@ class FakeContractEnv(gym.Env):
         det[..., 1], det[..., 3] = xy[..., 0, 0], xy[..., 1, 0]
         det[..., 2], det[..., 4] = xy[..., 0, 1], xy[..., 1, 1]
         self._det = det * seen[..., None]
-        self._rng, self._horizon, self._t = rng, horizon, 0
+        self._rng, self._horizon, self._t = np.random.default_rng(seed), horizon, 0
         self._aff = np.zeros(2, np.int64)
 
     def _obs(self) -> dict[str, np.ndarray]:
         i = int(self._rng.integers(len(self._rgb)))
-        return {"rgb": self._rgb[i], "affordance": self._aff.copy(), "detections": self._det[i]}
+        return {
+            "rgb": self._rgb[i],
+            "affordance": self._aff.copy(),
+            "detections": self._det[i],
+            "frame_index": np.array([i], np.float32),
+        }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
         super().reset(seed=seed)
@@ -120,9 +132,17 @@ def time_forward_backward(
     return float(np.median(times[2:]))
 
 
-def make_a2c(policy_kwargs: dict[str, Any] | None, seed: int = 0) -> A2C:
+def make_a2c(policy_kwargs: dict[str, Any] | None, seed: int = 0, table: bool = False) -> A2C:
+    """A2C on 12 fake envs; ``table``: attach in-memory feature tables of the frame pool, as
+    ``affnav_sb3.features.attach`` attaches the dataset's."""
     env = DummyVecEnv([lambda i=i: FakeContractEnv(seed=i) for i in range(12)])
     model = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu")
+    if table:
+        ext = model.policy.features_extractor
+        frames = th.as_tensor(env.envs[0]._rgb).float() / 255.0
+        for name in ext.frozen_networks:
+            rows = ext.network_rows(name, frames).numpy()
+            ext.attach_feature_table(name, rows, ext.network_key(name))
     model.learn(600)  # warm-up: allocator, first-call overheads
     return model
 
@@ -167,9 +187,14 @@ def main() -> None:
         f"\nA2C, 12 DummyVecEnv fake envs: {args.rounds} interleaved rounds of {args.steps} env "
         "steps per model (the best round is the least disturbed by other processes)"
     )
-    models = {"OMGExtractor(cpu)": make_a2c(omg_policy_kwargs(graph, gcn_preset="cpu"))}
+    models = {
+        "OMG(cpu, table)": make_a2c(omg_policy_kwargs(graph, gcn_preset="cpu"), table=True),
+        "OMG(paper, table)": make_a2c(omg_policy_kwargs(graph, gcn_preset="paper"), table=True),
+        "OMG(cpu, live)": make_a2c(omg_policy_kwargs(graph, gcn_preset="cpu")),
+    }
     for w in widths:
-        models[f"OMGExtractor(GCN {w})"] = make_a2c(omg_policy_kwargs(graph, gcn_widths=w))
+        kw = omg_policy_kwargs(graph, gcn_widths=w)
+        models[f"OMG(GCN {w}, table)"] = make_a2c(kw, table=True)
     models["CombinedExtractor (SB3)"] = make_a2c(None)
     rates: dict[str, list[float]] = {k: [] for k in models}
     for _ in range(args.rounds):
@@ -181,10 +206,12 @@ def main() -> None:
     for name in rates:
         runs = ", ".join(f"{r:.0f}" for r in rates[name])
         print(f"  {name:30s}: {med[name]:7.0f} {best[name]:7.0f}   (runs: {runs})")
-    for label, stat in (("median", med), ("best", best)):
-        ratio = stat["OMGExtractor(cpu)"] / stat["CombinedExtractor (SB3)"]
-        print(f"  ratio OMG(cpu) / Combined ({label}): {ratio:.2f}")
+    combined = med["CombinedExtractor (SB3)"]
+    for name in ("OMG(paper, table)", "OMG(cpu, live)"):
+        print(f"  ratio {name} / Combined (median): {med[name] / combined:.2f}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
+    ratio = med["OMG(cpu, table)"] / combined
+    print(f"ratio OMG(cpu, table) / CombinedExtractor (median): {ratio:.2f}")
 
 
 if __name__ == "__main__":

@@ -147,6 +147,9 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
         (["--extractor", "cnn"], "unknown --extractor 'cnn'; valid: omg, rgb, graph, affor"),
         (["-params", "learning_rate"], "malformed -params entry 'learning_rate'"),
         (["--resume"], "--resume: no run of a2c"),
+        (["-params", "n_stepz:5"], "unknown hyperparameters ['n_stepz'] for a2c"),
+        (["-params", "n_steps:five"], "hyperparameter n_steps: 'five' is not a number"),
+        (["--eval-episodes", "0"], "--eval-episodes 0: must be >= 1"),
     ],
 )
 def test_bad_input_is_one_line(extra, message, tiny_dataset, tmp_path):
@@ -162,6 +165,10 @@ def test_bad_yaml_and_missing_dataset(tiny_dataset, tmp_path):
     out = _train(_common(tiny_dataset, tmp_path) + ["-conf", str(bad)], timeout=120)
     assert out.returncode != 0 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1].startswith("error: cannot read hyperparameters")
+    listed = tmp_path / "list.yml"
+    listed.write_text("AffNav/AffordanceNav-v0: [1, 2]\n")
+    out = _train(_common(tiny_dataset, tmp_path) + ["-conf", str(listed)], timeout=120)
+    assert out.stderr.strip().splitlines()[-1].endswith("must be a mapping of hyperparameters")
     out = _train(["--dataset", str(tmp_path / "none"), "--no-progress"], timeout=120)
     assert "error: no dataset at" in out.stderr and "affnav_sb3.collect" in out.stderr
     assert "Traceback" not in out.stderr

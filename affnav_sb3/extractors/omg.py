@@ -435,15 +435,11 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
                 [manip_oh @ self.manipulation_vectors, target_oh @ self.target_vectors], dim=1
             )
         frozen = self.frozen_outputs(obs, self.rgb_key) if self.frozen_networks else {}
-        rgb_in = obs[self.rgb_key] if self.rgb_branch == "cnn" else frozen["rgb_map"]
+        rgb_in = obs[self.rgb_key] if self.rgb_branch == "cnn" else frozen[self.rgb_branch]["map"]
         parts = [self.rgb(rgb_in), self.semantic(phrase)]
         if self.uses_gcn:
-            h = self.gcn_output(
-                frozen["a_hat"],
-                frozen["logits"],
-                frozen["appearance_map"],
-                obs[self.detections_key],
-            )
+            f = frozen["classifier"]
+            h = self.gcn_output(f["a_hat"], f["logits"], f["stage_map"], obs[self.detections_key])
             if self.readout is not None:
                 parts.append(self.readout(h).squeeze(-1))  # graph embedding (B, |V|)
             if self.use_affordance:
