@@ -149,7 +149,7 @@ class FeatureTable:
         )
         for i in range(0, len(rgb), BATCH):
             # Exactly what SB3's preprocess_obs hands the extractor: uint8 / 255 as float32.
-            x = th.as_tensor(np.asarray(rgb[i : i + BATCH])).float() / 255.0
+            x = th.from_numpy(np.array(rgb[i : i + BATCH])).float() / 255.0
             rows[i : i + len(x)] = self.extractor.network_rows(self.network, x).numpy()
             bar.update(len(x))
         bar.close()

@@ -315,3 +315,34 @@ def test_stratified_subset_covers_every_manipulation_and_scene(tiny_dataset) -> 
         share = sum(e["manipulation"] == m for e in episodes) / len(episodes)
         assert abs(sum(e["manipulation"] == m for e in sub) - 20 * share) <= 1
     assert stratified_subset(episodes, 10_000) == list(range(len(episodes)))
+
+
+def test_eval_env_kwargs_reach_only_the_val_env(tiny_dataset, tmp_path) -> None:
+    run = _train(
+        tiny_dataset,
+        tmp_path,
+        "--classifier",
+        "none",
+        "--encoder",
+        "none",
+        "--eval-env-kwargs",
+        "max_steps:2",
+    )
+    cfg = yaml.safe_load((run / "config.yml").read_text())
+    assert cfg["eval_env_kwargs"]["max_steps"] == 2 and "max_steps" not in cfg["env_kwargs"]
+    env = gym.make("AffNav/AffordanceNav-v0", **cfg["eval_env_kwargs"], split="val")
+    env.reset(seed=0)
+    steps = [env.step(0) for _ in range(2)]
+    assert steps[-1][3] and not steps[0][3]  # the recorded val kwargs truncate after 2 steps
+
+
+def test_progress_flags_show_and_hide_the_bar(tiny_dataset, tmp_path) -> None:
+    base = [sys.executable, "-m", "affnav_sb3.train", "--dataset", str(tiny_dataset), "-n", "32"]
+    base += ["--n-envs", "2", "--eval-freq", "-1", "--save-freq", "-1", "--classifier", "none"]
+    base += ["--encoder", "none", "--features", "live", "-params", "n_steps:16"]
+    shown = subprocess.run(base + ["-f", str(tmp_path / "a"), "-P"], capture_output=True, text=True)
+    hidden = subprocess.run(
+        base + ["-f", str(tmp_path / "b"), "--no-progress"], capture_output=True, text=True
+    )
+    assert shown.returncode == 0 and hidden.returncode == 0, shown.stderr[-1000:]
+    assert "training:" in shown.stderr and "training:" not in hidden.stderr
