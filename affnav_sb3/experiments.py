@@ -23,6 +23,7 @@ import logging
 import os
 import sys
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -49,22 +50,8 @@ TABLES = {
     2: ["RANDOM", "BASELINE", "OBJNAVIGATION", "INTEXP", "Ours(ALL)"],
     3: ["BASELINE", "Ours(GRAPH)", "Ours(AFFOR)", "Ours(ALL)"],
 }
-#: The paper's numbers (AI2-THOR), labelled as such beside ours.
-PAPER = {
-    1: {
-        "RANDOM": (6.2, 1.9, 0.3, 0.1),
-        "BASELINE": (28.0, 16.1, 11.5, 7.9),
-        "OBJNAVIGATION": (30.4, 17.1, 13.8, 8.4),
-        "INTEXP": (31.6, 19.1, 15.0, 9.3),
-        "Ours(ALL)": (42.0, 27.8, 28.6, 19.6),
-    },
-    3: {
-        "BASELINE": (28.0, 16.1),
-        "Ours(GRAPH)": (37.0, 24.3),
-        "Ours(AFFOR)": (38.8, 26.7),
-        "Ours(ALL)": (42.0, 27.8),
-    },
-}
+#: The paper's numbers (AI2-THOR), labelled as such beside ours; data, with its source.
+PAPER = json.loads(resources.files("affnav_sb3").joinpath("data", "paper_tables.json").read_text())
 
 
 @dataclass(frozen=True)
@@ -236,11 +223,12 @@ def write_tables(out: Path, tables: list[int], results: dict[str, list[dict]], c
             if rs:
                 cells = [
                     _cell([r["summary"][g][k] for r in rs])
-                    for g in ("all", "l5")
+                    for g in ("all", "l_ge_5")
                     for k in ("sr", "spl")
                 ]
                 lines.append(f"| {m} | {' | '.join(cells)} | {len(rs)} |")
-        for m, row in PAPER[1].items():
+        for m in TABLES[1]:
+            row = PAPER["table1"][m]
             lines.append(f"| paper: {m} | {' | '.join(f'{v:.1f}' for v in row)} | |")
         lines.append("")
         if runs("Ours(ALL)") and runs("BASELINE"):
@@ -266,8 +254,12 @@ def write_tables(out: Path, tables: list[int], results: dict[str, list[dict]], c
                 for man in MANIPULATIONS:
                     for k in ("sr", "spl"):
                         vals = [r["summary"]["manipulations"][man][k] for r in rs]
+                        vals = [np.nan if v is None else v for v in vals]
                         cells.append(f"{100 * np.mean(vals):.1f}")
                 lines.append(f"| {m} | {' | '.join(cells)} |")
+        for m in TABLES[2]:
+            row = PAPER["table2"][m]
+            lines.append(f"| paper: {m} | {' | '.join(f'{v:.1f}' for v in row)} |")
         lines.append("")
     if 3 in tables:
         lines += ["## Table 3 (ablations)", "", "| model | SR | SPL | paper SR | paper SPL |"]
@@ -277,7 +269,7 @@ def write_tables(out: Path, tables: list[int], results: dict[str, list[dict]], c
             if rs:
                 sr = _cell([r["summary"]["all"]["sr"] for r in rs])
                 spl = _cell([r["summary"]["all"]["spl"] for r in rs])
-                p = PAPER[3][m]
+                p = PAPER["table3"][m]
                 lines.append(f"| {m} | {sr} | {spl} | {p[0]:.1f} | {p[1]:.1f} |")
         lines.append("")
     path = out / "tables.md"
@@ -433,6 +425,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=1, help="local Ray workers (with --ray local)")
     ap.add_argument("--out", type=Path, default=Path("results/experiments"))
     ap.add_argument("--no-figures", action="store_true", help="tables only")
+    ap.add_argument(
+        "--report",
+        action="store_true",
+        help="train nothing: write tables and figures from the finished runs in --out",
+    )
     ap.add_argument("--progress", action="store_true", help="progress bars of each run")
     ap.add_argument("--num-threads", type=int, default=2, help="torch threads of each run")
     args = ap.parse_args(argv)
@@ -458,7 +455,13 @@ def main(argv: list[str] | None = None) -> None:
             raise UsageError(f"--out {args.out}: not writable")
         dataset = _dataset_for(proto, args.dataset)
         jobs = [(m, s) for s in range(seeds) for m in models]
-        if args.ray:
+        if args.report:
+            done = {(m, s): args.out / "runs" / f"{run_name(m, s)}.json" for m, s in jobs}
+            jobs = [j for j in jobs if done[j].is_file()]
+            paths = [done[j] for j in jobs]
+            if not jobs:
+                raise UsageError(f"--report: no finished run in {args.out / 'runs'}")
+        elif args.ray:
             import ray
 
             ray.init(
@@ -484,7 +487,7 @@ def main(argv: list[str] | None = None) -> None:
         results: dict[str, list[dict]] = {}
         for (m, _), p in zip(jobs, paths, strict=True):
             results.setdefault(m, []).append(json.loads(Path(p).read_text()))
-        cmd = f"--protocol {args.protocol}, {seeds} seed(s), {proto.steps} steps, {dataset.name}"
+        cmd = f"--protocol {args.protocol}, {proto.steps} steps per run, dataset {dataset.name}"
         table = write_tables(args.out, args.tables, results, cmd)
         print(table.read_text())
         if not args.no_figures:
