@@ -172,3 +172,12 @@ def test_bad_yaml_and_missing_dataset(tiny_dataset, tmp_path):
     out = _train(["--dataset", str(tmp_path / "none"), "--no-progress"], timeout=120)
     assert "error: no dataset at" in out.stderr and "affnav_sb3.collect" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("algo", ["a2c", "ppo"])
+def test_editable_zoo_configs_equal_the_shipped_defaults(algo):
+    import yaml
+
+    shipped = yaml.safe_load((REPO / "affnav_sb3" / "configs" / f"{algo}.yml").read_text())
+    editable = yaml.safe_load((REPO / "zoo_configs" / f"{algo}.yml").read_text())
+    assert editable == shipped
