@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,7 +38,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from affnav_sb3.perception.manipulation import CPU_WIDTH, _plain, average_precision
+from affnav_sb3.perception.manipulation import CPU_WIDTH, _plain, average_precision, save_atomic
 from affnav_sb3.perception.resnet import ResNet18
 
 CHECKPOINT_FORMAT = "affnav_sb3.interaction_landscape"
@@ -204,15 +203,7 @@ def save_landscape(
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "metrics": _plain(metrics or {}),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        th.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return save_atomic(payload, path)
 
 
 def load_landscape_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -180,6 +180,17 @@ def save_classifier(
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "metrics": _plain(metrics or {}),
     }
+    return save_atomic(payload, path)
+
+
+def save_atomic(payload: dict[str, Any], path: str | os.PathLike[str]) -> Path:
+    """``torch.save`` through a temporary file in the same folder, so ``path`` is whole or
+    absent (a killed training never leaves half a checkpoint).
+
+    :param payload: plain data and tensors (loadable with ``weights_only=True``).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
