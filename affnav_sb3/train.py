@@ -317,9 +317,10 @@ def _positive(flag: str, value: int | None) -> None:
         raise UsageError(f"{flag} {value}: must be >= 1")
 
 
-def _every(flag: str, value: int) -> int | None:
-    """rl_zoo3's convention: a frequency of -1 (or any value <= 0) disables the feature."""
-    return value if value > 0 else None
+def _calls(freq: int, n_envs: int) -> int:
+    """Env steps between events -> callback calls; rl_zoo3's convention: a frequency of -1 (or
+    any value <= 0) disables the event (0 calls)."""
+    return max(freq // n_envs, 1) if freq > 0 else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -575,7 +576,7 @@ def train(args: argparse.Namespace) -> dict:
         eval_env,
         run,
         n_episodes=args.eval_episodes,
-        eval_freq=max(args.eval_freq // n_envs, 1) if _every("", args.eval_freq) else 0,
+        eval_freq=_calls(args.eval_freq, n_envs),
         deterministic=args.deterministic_eval,
         seed=args.seed,
         resume_step=model.num_timesteps if ckpt is not None else None,
@@ -583,7 +584,7 @@ def train(args: argparse.Namespace) -> dict:
     callbacks.append(evaluator)
     saver = AtomicCheckpointCallback(
         run / "checkpoints",
-        max(args.save_freq // n_envs, 1) if _every("", args.save_freq) else 0,
+        _calls(args.save_freq, n_envs),
     )
     callbacks.append(saver)
     if progress:
