@@ -451,6 +451,15 @@ def validate(args: argparse.Namespace) -> None:
     ):
         _positive(flag, value)
     _check_device(args.device)
+    for flag in ("classifier", "encoder", "landscape"):  # before any network is trained
+        choice = getattr(args, flag)
+        if choice not in ("auto", "none") and not Path(choice).is_file():
+            raise UsageError(f"--{flag} {choice}: no such file (or use auto, none)")
+    from affnav_sb3.extractors.omg import RGB_BRANCHES
+
+    if args.rgb_branch not in RGB_BRANCHES:
+        valid = ", ".join(RGB_BRANCHES)
+        raise UsageError(f"unknown --rgb-branch {args.rgb_branch!r}; valid: {valid}")
     if args.dataset is not None and not (args.dataset / "manifest.json").is_file():
         raise UsageError(
             f"no dataset at {args.dataset}; build one with: python -m "

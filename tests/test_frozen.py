@@ -253,7 +253,16 @@ def test_word_vectors_reach_the_graph_and_the_semantic_branch(tiny_dataset, tmp_
     glove.write_text(
         "".join(f"{w} {' '.join(f'{v:.4f}' for v in rng.normal(size=8))}\n" for w in shipped.words)
     )
-    run = _train(tiny_dataset, tmp_path, "--word-vectors", str(glove), "--classifier", "none")
+    run = _train(
+        tiny_dataset,
+        tmp_path,
+        "--word-vectors",
+        str(glove),
+        "--classifier",
+        "none",
+        "--encoder",
+        "none",
+    )
     ext = load_model(run / "final_model.zip").policy.features_extractor
     assert ext.node_vectors.shape[1] == 8 and ext.manipulation_vectors.shape[1] == 8
     assert ext.semantic[0].in_features == 16
