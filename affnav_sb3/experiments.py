@@ -101,6 +101,15 @@ def config_hash(model: str, seed: int, proto: Protocol, dataset: Path) -> str:
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def frozen_checkpoints(run_dir: Path) -> dict[str, str]:
+    """The SHA-256 of each frozen network a run used (from its ``config.yml``), so that runs
+    whose networks were retrained differently (e.g. on another machine) can be told apart."""
+    import yaml
+
+    record = yaml.safe_load((run_dir / "config.yml").read_text())["extractor_config"]["kwargs"]
+    return {k: v["sha256"] for k, v in record.items() if isinstance(v, dict) and "sha256" in v}
+
+
 def _test_records(agent: str | Path, dataset: Path, n: int | None, greedy: bool, seed: int):
     from affnav_sb3.evaluate import evaluate
 
@@ -153,6 +162,7 @@ def run_one(
 
             shutil.rmtree(run_dir)
         train(build_parser().parse_args(argv))
+        result["frozen_sha256"] = frozen_checkpoints(run_dir)
         evals = np.load(run_dir / "evaluations.npz")
         result["curve"] = {k: evals[k].tolist() for k in evals.files}
         best = run_dir / "best_model.zip"
@@ -488,6 +498,16 @@ def main(argv: list[str] | None = None) -> None:
         for (m, _), p in zip(jobs, paths, strict=True):
             results.setdefault(m, []).append(json.loads(Path(p).read_text()))
         cmd = f"--protocol {args.protocol}, {proto.steps} steps per run, dataset {dataset.name}"
+        nets = {
+            (k, v)
+            for rs in results.values()
+            for r in rs
+            for k, v in r.get("frozen_sha256", {}).items()
+        }
+        mixed = sorted({k for k, _ in nets if sum(n == k for n, _ in nets) > 1})
+        if mixed:  # e.g. a later session retrained the frozen networks on another machine
+            cmd += f"; WARNING: runs used different {', '.join(mixed)} checkpoints"
+            log.warning("runs used different %s checkpoints", ", ".join(mixed))
         table = write_tables(args.out, args.tables, results, cmd)
         print(table.read_text())
         if not args.no_figures:
