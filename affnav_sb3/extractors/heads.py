@@ -4,7 +4,9 @@ BASELINE embedding of a frozen conv map (paper §4.2)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
+import numpy as np
 import torch as th
 from torch import nn
 
@@ -72,3 +74,42 @@ class ConvMapHead(nn.Module):
 
     def forward(self, feature_map: th.Tensor) -> th.Tensor:
         return self.fc(self.convs(feature_map))
+
+
+def add_semantic_branch(
+    module: nn.Module, graph: Any, phrase_vectors: Any, out_dim: int
+) -> th.Tensor:
+    """Give ``module`` the semantic branch shared by OMG and the baselines: the buffers
+    ``manipulation_vectors``, ``target_vectors`` and ``phrase_vectors`` (None unless given) and
+    ``semantic`` = FC + ReLU to ``out_dim``. Read it with :func:`semantic_input`.
+
+    :param graph: an :class:`~affnav_sb3.graph.omg.OMGraph` (node vectors and sizes).
+    :param phrase_vectors: optional ``(n_manipulations, n_targets, d)`` whole-phrase vectors.
+    :return: the graph's node vectors as a tensor.
+    """
+    g = graph
+    vectors = th.as_tensor(g.node_vectors)
+    module.register_buffer("manipulation_vectors", vectors[: g.n_manipulations].clone())
+    module.register_buffer("target_vectors", vectors[g.target_slice].clone())
+    if phrase_vectors is not None:
+        pv = th.as_tensor(np.asarray(phrase_vectors, dtype=np.float32))
+        if pv.ndim != 3 or tuple(pv.shape[:2]) != (g.n_manipulations, g.n_targets):
+            raise ValueError(
+                f"phrase_vectors has shape {tuple(pv.shape)}, expected "
+                f"({g.n_manipulations}, {g.n_targets}, d)"
+            )
+        module.register_buffer("phrase_vectors", pv)
+        semantic_in = int(pv.shape[2])
+    else:
+        module.phrase_vectors = None
+        semantic_in = 2 * g.word_dim
+    module.semantic = nn.Sequential(nn.Linear(semantic_in, out_dim), nn.ReLU())
+    return vectors
+
+
+def semantic_input(module: nn.Module, manip_oh: th.Tensor, target_oh: th.Tensor) -> th.Tensor:
+    """The semantic branch's input ``(B, d)`` from the affordance's two one-hots."""
+    if module.phrase_vectors is not None:
+        # (B, M) x (M, G, d) x (B, G) -> (B, d): a batched two-index gather by one-hots.
+        return th.einsum("bm,mgd,bg->bd", manip_oh, module.phrase_vectors, target_oh)
+    return th.cat([manip_oh @ module.manipulation_vectors, target_oh @ module.target_vectors], 1)

@@ -69,7 +69,7 @@ from affnav_sb3.extractors.frozen import (
     network_spec,
     resnet_outputs,
 )
-from affnav_sb3.extractors.heads import ConvMapHead
+from affnav_sb3.extractors.heads import ConvMapHead, add_semantic_branch, semantic_input
 from affnav_sb3.extractors.omg import _check_graph_matches, _check_space
 from affnav_sb3.graph.gcn import GCN
 from affnav_sb3.graph.omg import OMGraph
@@ -155,23 +155,7 @@ class BaselineFeatures(FrozenFeatures, BaseFeaturesExtractor):
         self.n_manipulations, self.n_targets = g.n_manipulations, g.n_targets
         self.graph_sha256 = g.sha256
         self.image_shape = tuple(int(s) for s in observation_space[rgb_key].shape)
-        vectors = th.as_tensor(g.node_vectors)
-        self.register_buffer("manipulation_vectors", vectors[: g.n_manipulations].clone())
-        self.register_buffer("target_vectors", vectors[g.target_slice].clone())
-        self.phrase_vectors: th.Tensor | None
-        if phrase_vectors is not None:
-            pv = th.as_tensor(np.asarray(phrase_vectors, dtype=np.float32))
-            if pv.ndim != 3 or tuple(pv.shape[:2]) != (g.n_manipulations, g.n_targets):
-                raise ValueError(
-                    f"phrase_vectors has shape {tuple(pv.shape)}, expected "
-                    f"({g.n_manipulations}, {g.n_targets}, d)"
-                )
-            self.register_buffer("phrase_vectors", pv)
-            semantic_in = int(pv.shape[2])
-        else:
-            self.phrase_vectors = None
-            semantic_in = 2 * g.word_dim
-        self.semantic = nn.Sequential(nn.Linear(semantic_in, semantic_dim), nn.ReLU())
+        add_semantic_branch(self, g, phrase_vectors, semantic_dim)
         return g
 
     @staticmethod
@@ -224,13 +208,7 @@ class BaselineFeatures(FrozenFeatures, BaseFeaturesExtractor):
     def phrase(self, obs: Mapping[str, th.Tensor]) -> th.Tensor:
         """The semantic branch's input ``(B, d)`` from the affordance one-hots (as OMG)."""
         aff = obs[self.affordance_key]
-        manip_oh = aff[:, : self.n_manipulations]
-        target_oh = aff[:, self.n_manipulations :]
-        if self.phrase_vectors is not None:
-            return th.einsum("bm,mgd,bg->bd", manip_oh, self.phrase_vectors, target_oh)
-        return th.cat(
-            [manip_oh @ self.manipulation_vectors, target_oh @ self.target_vectors], dim=1
-        )
+        return semantic_input(self, aff[:, : self.n_manipulations], aff[:, self.n_manipulations :])
 
     def extra_parts(
         self, obs: Mapping[str, th.Tensor], frozen: dict[str, dict[str, th.Tensor]]

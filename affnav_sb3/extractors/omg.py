@@ -69,7 +69,13 @@ from affnav_sb3.extractors.frozen import (
     network_spec,
     resnet_outputs,
 )
-from affnav_sb3.extractors.heads import ConvMapHead, NatureCNN, roi_average_pool
+from affnav_sb3.extractors.heads import (
+    ConvMapHead,
+    NatureCNN,
+    add_semantic_branch,
+    roi_average_pool,
+    semantic_input,
+)
 from affnav_sb3.graph.gcn import GCN, GCN_PRESETS
 from affnav_sb3.graph.omg import OMGraph
 from affnav_sb3.perception.manipulation import CPU_WIDTH
@@ -247,23 +253,7 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         image_shape = tuple(int(s) for s in observation_space[rgb_key].shape)
 
         # --- semantic branch -------------------------------------------------------------
-        vectors = th.as_tensor(g.node_vectors)
-        self.register_buffer("manipulation_vectors", vectors[: g.n_manipulations].clone())
-        self.register_buffer("target_vectors", vectors[g.target_slice].clone())
-        self.phrase_vectors: th.Tensor | None
-        if phrase_vectors is not None:
-            pv = th.as_tensor(np.asarray(phrase_vectors, dtype=np.float32))
-            if pv.ndim != 3 or tuple(pv.shape[:2]) != (g.n_manipulations, g.n_targets):
-                raise ValueError(
-                    f"phrase_vectors has shape {tuple(pv.shape)}, expected "
-                    f"({g.n_manipulations}, {g.n_targets}, d)"
-                )
-            self.register_buffer("phrase_vectors", pv)
-            semantic_in = int(pv.shape[2])
-        else:
-            self.phrase_vectors = None
-            semantic_in = 2 * g.word_dim
-        self.semantic = nn.Sequential(nn.Linear(semantic_in, semantic_dim), nn.ReLU())
+        vectors = add_semantic_branch(self, g, phrase_vectors, semantic_dim)
 
         # --- the frozen networks (only those a branch reads) -------------------------------
         networks: dict[str, FrozenModule] = {}
@@ -427,13 +417,7 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         aff = obs[self.affordance_key]
         manip_oh = aff[:, : self.n_manipulations]
         target_oh = aff[:, self.n_manipulations :]
-        if self.phrase_vectors is not None:
-            # (B, M) x (M, G, d) x (B, G) -> (B, d): a batched two-index gather by one-hots.
-            phrase = th.einsum("bm,mgd,bg->bd", manip_oh, self.phrase_vectors, target_oh)
-        else:
-            phrase = th.cat(
-                [manip_oh @ self.manipulation_vectors, target_oh @ self.target_vectors], dim=1
-            )
+        phrase = semantic_input(self, manip_oh, target_oh)
         frozen = self.frozen_outputs(obs, self.rgb_key) if self.frozen_networks else {}
         rgb_in = obs[self.rgb_key] if self.rgb_branch == "cnn" else frozen[self.rgb_branch]["map"]
         parts = [self.rgb(rgb_in), self.semantic(phrase)]
