@@ -2,8 +2,8 @@
 success (paper §4.1), atomic checkpoints, and env-steps/s.
 
 Each exists because SB3's own lacks something: :class:`AffNavEvalCallback` runs *fixed* val
-episodes (a stratified subset, through ``VecEnv.set_options``) with SR/SPL per manipulation,
-where ``EvalCallback`` runs whatever episodes the env draws; :class:`AtomicCheckpointCallback`
+episodes (a stratified subset, several envs stepped together by
+:func:`~affnav_sb3.rollout.run_fixed_episodes`) with SR/SPL per manipulation, where ``EvalCallback`` runs whatever episodes the env draws; :class:`AtomicCheckpointCallback`
 writes through a temporary file, so a kill never leaves a truncated zip for ``--resume``;
 :class:`ProgressBar` shows SR and SPL and needs no ``rich``. They work on any env that sets
 ``info["is_success"]``; SPL is logged when the env reports it.
@@ -13,13 +13,16 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from affnav_sb3.benchmark.episodes import stratified_subset
-from affnav_sb3.metrics import MANIPULATIONS, record_from_info, summarize
+from affnav_sb3.metrics import MANIPULATIONS, summarize
+from affnav_sb3.rollout import model_predictor, run_fixed_episodes
 
 
 class AffNavEvalCallback(BaseCallback):
@@ -31,13 +34,14 @@ class AffNavEvalCallback(BaseCallback):
     The subset is :func:`~affnav_sb3.benchmark.episodes.stratified_subset`: every manipulation
     in proportion and every val scene present, so the best model is not picked on one kitchen.
 
+    :param eval_envs: val envs stepped together (one batched forward per step).
     :param resume_step: the step of the checkpoint a resumed run continues from; evaluations
         after it (from the stretch that the kill threw away) are dropped.
     """
 
     def __init__(
         self,
-        eval_env,
+        eval_envs: Sequence[gym.Env],
         run: Path,
         n_episodes: int,
         eval_freq: int,
@@ -49,7 +53,7 @@ class AffNavEvalCallback(BaseCallback):
         # Like SAVN's A3C evaluation, actions are sampled from the policy by default (a greedy
         # navigation policy often loops without ever choosing Done); seeded, so repeatable.
         self.deterministic, self.seed = deterministic, seed
-        self.eval_env, self.run = eval_env, Path(run)
+        self.eval_envs, self.run = list(eval_envs), Path(run)
         self.n_episodes, self.eval_freq = n_episodes, eval_freq
         self.best_sr, self.best_spl, self.best_step = -1.0, 0.0, 0
         self.history: list[tuple[int, float, float]] = []
@@ -104,22 +108,12 @@ class AffNavEvalCallback(BaseCallback):
     def evaluate(self, model) -> dict:
         import torch as th
 
-        env = self.eval_env
-        records = []
         rng_state = th.get_rng_state()
         th.manual_seed(self.seed)
         if self._subset is None:
-            self._subset = stratified_subset(env.get_attr("episodes")[0], self.n_episodes)
-        for k in self._subset:
-            env.set_options({"episode_id": k})
-            obs = env.reset()
-            state, done = None, False
-            while not done:
-                action, state = model.predict(obs, state=state, deterministic=self.deterministic)
-                obs, _, dones, infos = env.step(action)
-                done = bool(dones[0])
-            info = infos[0]
-            records.append(record_from_info(info))
+            self._subset = stratified_subset(self.eval_envs[0].unwrapped.episodes, self.n_episodes)
+        predict = model_predictor(model, self.deterministic)
+        records = run_fixed_episodes(predict, self.eval_envs, self._subset, seed=self.seed)
         th.set_rng_state(rng_state)  # evaluation must not shift the training's randomness
         s = summarize(records)
         sr, spl_ = s["all"]["sr"], s["all"]["spl"]

@@ -19,6 +19,7 @@ from affnav_sb3.agents import AGENTS, make_agent
 from affnav_sb3.benchmark.store import DatasetError, write_atomic
 from affnav_sb3.metrics import format_tables, record_from_info, summarize
 from affnav_sb3.models import UsageError
+from affnav_sb3.rollout import EVAL_ENVS, model_predictor, run_fixed_episodes
 
 
 class ModelAgent:
@@ -102,13 +103,29 @@ def evaluate(
     video: int = 0,
     seed: int = 0,
     deterministic: bool = False,
+    n_envs: int = EVAL_ENVS,
 ) -> dict:
-    env = gym.make(
-        "AffNav/AffordanceNav-v0",
-        dataset=dataset,
-        split=split,
-        render_mode="rgb_array" if video else None,
-    )
+    """Run the first ``episodes`` fixed episodes of ``split`` (all by default).
+
+    :param agent_name: a name of :data:`~affnav_sb3.agents.AGENTS` or a ``model.zip``.
+    :param out: folder for ``results.json``, ``tables.md`` and the GIFs (None: write nothing).
+    :param video: write the first N episodes as GIFs (runs one env).
+    :param n_envs: envs a model steps together, one batched forward per step (see
+        :mod:`affnav_sb3.rollout`); sampled results are reproducible for a given seed and
+        ``n_envs``.
+    """
+    if n_envs < 1:
+        raise UsageError(f"n_envs must be >= 1, got {n_envs}")
+
+    def make() -> gym.Env:
+        return gym.make(
+            "AffNav/AffordanceNav-v0",
+            dataset=dataset,
+            split=split,
+            render_mode="rgb_array" if video else None,
+        )
+
+    env = make()
     path = Path(agent_name)
     if path.suffix == ".zip" or path.exists():
         agent = ModelAgent(path, deterministic=deterministic, seed=seed, env=env)
@@ -121,7 +138,14 @@ def evaluate(
     )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    records = run_episodes(agent, env, n, video, out)
+    if isinstance(agent, ModelAgent) and not video:
+        envs = [env] + [make() for _ in range(min(n_envs, n) - 1)]
+        predict = model_predictor(agent.model, agent.deterministic)
+        records = run_fixed_episodes(predict, envs, range(n), progress=True, seed=seed)
+        for e in envs[1:]:
+            e.close()
+    else:
+        records = run_episodes(agent, env, n, video, out)
     summary = summarize(records)
     tables = format_tables({agent_name: summary})
     if out is not None:
@@ -147,6 +171,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--video", type=int, default=0, help="write N episode GIFs")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
+        "--n-envs",
+        type=int,
+        default=EVAL_ENVS,
+        help="envs a model steps together, one batched forward per step",
+    )
+    ap.add_argument(
         "--deterministic",
         action="store_true",
         help="greedy actions for a model (default: sampled, seeded)",
@@ -168,6 +198,7 @@ def main(argv: list[str] | None = None) -> None:
             args.video,
             args.seed,
             args.deterministic,
+            args.n_envs,
         )
     except (ValueError, DatasetError, FileNotFoundError, UsageError) as e:
         sys.exit(f"error: {e}")

@@ -32,6 +32,7 @@ import numpy as np
 from affnav_sb3.benchmark.store import write_atomic
 from affnav_sb3.metrics import MANIPULATIONS, summarize
 from affnav_sb3.models import UsageError
+from affnav_sb3.rollout import EVAL_ENVS
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,7 @@ class Protocol:
     n_steps: int | None = None  # None: the shipped config's
     frozen: str = "auto"  # --classifier/--encoder/--landscape: trained once per dataset
     features: str = "table"  # --features: offline tables (the speed) or live
+    eval_envs: int = EVAL_ENVS  # test envs stepped together (sampled results depend on it)
 
 
 PROTOCOLS = {
@@ -110,10 +112,12 @@ def frozen_checkpoints(run_dir: Path) -> dict[str, str]:
     return {k: v["sha256"] for k, v in record.items() if isinstance(v, dict) and "sha256" in v}
 
 
-def _test_records(agent: str | Path, dataset: Path, n: int | None, greedy: bool, seed: int):
+def _test_records(
+    agent: str | Path, dataset: Path, n: int | None, greedy: bool, seed: int, n_envs: int
+):
     from affnav_sb3.evaluate import evaluate
 
-    res = evaluate(str(agent), "test", dataset, n, None, 0, seed, greedy)
+    res = evaluate(str(agent), "test", dataset, n, None, 0, seed, greedy, n_envs)
     keep = ("episode_id", "manipulation", "success", "spl", "path_length", "shortest_path_length")
     return [{k: r[k] for k in keep} for r in res["records"]]
 
@@ -139,7 +143,9 @@ def run_one(
     result: dict[str, Any] = {"model": model, "seed": seed, "config_hash": chash}
     extractor = MODELS[model]
     if extractor is None:
-        result["test_sampled"] = _test_records("random", dataset, proto.test_episodes, False, seed)
+        result["test_sampled"] = _test_records(
+            "random", dataset, proto.test_episodes, False, seed, proto.eval_envs
+        )
     else:
         from affnav_sb3.train import build_parser, latest_checkpoint, train
 
@@ -168,7 +174,7 @@ def run_one(
         best = run_dir / "best_model.zip"
         result["best_step"] = int(evals["timesteps"][int(np.argmax(evals["success_rate"]))])
         for mode, greedy in (("sampled", False), ("greedy", True)):
-            recs = _test_records(best, dataset, proto.test_episodes, greedy, seed)
+            recs = _test_records(best, dataset, proto.test_episodes, greedy, seed, proto.eval_envs)
             result[f"test_{mode}"] = recs
     result["summary"] = summarize(result["test_sampled"])
     write_atomic(path, json.dumps(result) + "\n")

@@ -482,12 +482,14 @@ def _show_progress(args: argparse.Namespace) -> bool:
 
 def train(args: argparse.Namespace) -> dict:
     validate(args)
+    import gymnasium as gym
     import torch as th
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     import affnav_sb3
     from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
+    from affnav_sb3.rollout import EVAL_ENVS
     from affnav_sb3.envs.affordance_nav import default_dataset
     from affnav_sb3.models import check_dataset, dataset_identity, stamp
 
@@ -577,12 +579,13 @@ def train(args: argparse.Namespace) -> dict:
 
         size = env.observation_space["rgb"].shape[-1]
         attach(model.policy.features_extractor, dataset, size, progress, build=("train", "val"))
-    eval_env = make_vec_env(
-        args.env, n_envs=1, seed=args.seed + 1000, env_kwargs={**eval_kwargs, "split": "val"}
-    )
+    eval_envs = [
+        gym.make(args.env, **{**eval_kwargs, "split": "val"})
+        for _ in range(min(EVAL_ENVS, max(args.eval_episodes, 1)))
+    ]
     callbacks = []
     evaluator = AffNavEvalCallback(
-        eval_env,
+        eval_envs,
         run,
         n_episodes=args.eval_episodes,
         eval_freq=_calls(args.eval_freq, n_envs),
@@ -633,7 +636,8 @@ def train(args: argparse.Namespace) -> dict:
         f"--split test --dataset {dataset} --out {run / 'test'}"
     )
     env.close()
-    eval_env.close()
+    for e in eval_envs:
+        e.close()
     return result
 
 

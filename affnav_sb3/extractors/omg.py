@@ -389,28 +389,23 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         """Final node vectors ``H^L`` ``(B, |V|, F_out)``.
 
         Equal to ``self.gcn(self.node_features(...), static=self.node_vectors)``, but builds the
-        first layer's product ``H^0 W^0`` from its structure instead of a dense matmul: padding
-        rows multiply nothing, target rows have no per-sample part, and manipulation rows are
-        rank one, ``(A_hat * P_i) W = P_i (A_hat W)``. With 60 target nodes and 5 manipulations
-        out of ~100 nodes this removes most of the first layer's cost.
+        first layer's ``B_hat H^0 W^0`` from the structure of ``H^0`` instead of two dense
+        per-sample products, which were most of the model's time. Only the manipulation and
+        tool rows of ``H^0`` vary per sample; the word-vector part is the same for every
+        sample, so its product is computed once per call; and manipulation rows are rank one,
+        ``(A_hat * P_i) W = P_i (A_hat W)``, so their propagation is an outer product.
         """
-        w0 = self.gcn.layers[0].weight
+        gcn = self.gcn
+        w0 = gcn.layers[0].weight
         w_visual, w_word = w0[: self.visual_dim], w0[self.visual_dim :]
-        static = self.node_vectors @ w_word  # (|V|, F1), same for every sample
+        adj = gcn.adjacency
         m, t0 = self.n_manipulations, self.n_manipulations + self.n_tools
-        manip = (
-            th.sigmoid(logits)[:, :, None] * (a_hat @ w_visual[: self.manip_visual_dim])[:, None]
-        )
+        static = adj @ (self.node_vectors @ w_word)  # (|V|, F1), same for every sample
+        # sum_i B_hat[:, i] P_i (A_hat W): (B, |V|) coefficients times (B, F1) rows.
+        coef = th.sigmoid(logits) @ adj[:, :m].T
+        manip = coef[:, :, None] * (a_hat @ w_visual[: self.manip_visual_dim])[:, None]
         tool = self.tool_features(feature_map, detections) @ w_visual[: self.tool_visual_dim]
-        h0 = th.cat(
-            [
-                manip + static[:m],
-                tool + static[m:t0],
-                static[t0:].expand(a_hat.shape[0], -1, -1),
-            ],
-            dim=1,
-        )
-        return self.gcn.forward_projected(h0)
+        return gcn.forward_propagated(static + manip + adj[:, m:t0] @ tool)
 
     def fuse(self, obs: dict[str, th.Tensor]) -> th.Tensor:
         """The concatenated branch outputs before the shared hidden layer ``(B, fused_dim)``."""

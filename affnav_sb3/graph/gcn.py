@@ -88,10 +88,13 @@ class GraphConvolution(nn.Module):
     def propagate(self, h: th.Tensor, adjacency: th.Tensor) -> th.Tensor:
         """``act(B_hat h + b)`` for already projected ``h`` ``(B, |V|, out)``."""
         # (|V|, |V|) @ (B, |V|, F): one broadcast matmul for the whole batch.
-        h = adjacency @ h
+        return self.activate(adjacency @ h)
+
+    def activate(self, z: th.Tensor) -> th.Tensor:
+        """``act(z + b)`` for already propagated ``z = B_hat X W``."""
         if self.bias is not None:
-            h = h + self.bias
-        return th.relu(h) if self.activation else h
+            z = z + self.bias
+        return th.relu(z) if self.activation else z
 
     def forward(
         self, x: th.Tensor, adjacency: th.Tensor, static: th.Tensor | None = None
@@ -167,7 +170,13 @@ class GCN(nn.Module):
         For callers whose node features have structure that makes ``X W^0`` cheaper to build
         directly (zero rows, rank-one rows) than by a dense product; the result is identical.
         """
-        h = self.layers[0].propagate(h0, self.adjacency)
+        return self.forward_propagated(self.adjacency @ h0)
+
+    def forward_propagated(self, z0: th.Tensor) -> th.Tensor:
+        """Run the network from the first layer's propagated product ``B_hat X W^0`` ``(B, |V|,
+        widths[0])``, before its bias and activation: for callers that can build it from the
+        structure of ``X`` (see :meth:`forward_projected`)."""
+        h = self.layers[0].activate(z0)
         for layer in self.layers[1:]:
             h = layer(h, self.adjacency)
         return h
