@@ -3,8 +3,9 @@ success (paper §4.1), atomic checkpoints, and env-steps/s.
 
 Each exists because SB3's own lacks something: :class:`AffNavEvalCallback` runs *fixed* val
 episodes (a stratified subset, several envs stepped together by
-:func:`~affnav_sb3.rollout.run_fixed_episodes`) with SR/SPL per manipulation, where ``EvalCallback`` runs whatever episodes the env draws; :class:`AtomicCheckpointCallback`
-writes through a temporary file, so a kill never leaves a truncated zip for ``--resume``;
+:func:`~affnav_sb3.rollout.run_fixed_episodes`) with SR/SPL per manipulation, where
+``EvalCallback`` runs whatever episodes the env draws; :class:`AtomicCheckpointCallback` writes
+through a temporary file, so a kill never leaves a truncated zip for ``--resume``;
 :class:`ProgressBar` shows SR and SPL and needs no ``rich``. They work on any env that sets
 ``info["is_success"]``; SPL is logged when the env reports it.
 """

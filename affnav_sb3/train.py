@@ -489,9 +489,9 @@ def train(args: argparse.Namespace) -> dict:
 
     import affnav_sb3
     from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
-    from affnav_sb3.rollout import EVAL_ENVS
     from affnav_sb3.envs.affordance_nav import default_dataset
     from affnav_sb3.models import check_dataset, dataset_identity, stamp
+    from affnav_sb3.rollout import EVAL_ENVS
 
     th.set_num_threads(args.num_threads)
     hp = load_hyperparams(args.algo, args.env, args.conf_file)
