@@ -161,12 +161,18 @@ def run_one(
             argv += [f"--{net}", proto.frozen]
         if proto.n_steps:
             argv += ["-params", f"n_steps:{proto.n_steps}"]
-        if latest_checkpoint(run_dir) if run_dir.is_dir() else None:
-            argv.append("--resume")
-        elif run_dir.is_dir():  # killed before its first checkpoint: start again
+        stamp = logs / "config_hash"
+        stale = stamp.is_file() and stamp.read_text().strip() != chash
+        if run_dir.is_dir() and (stale or not stamp.is_file() or not latest_checkpoint(run_dir)):
+            # Another protocol, dataset or version, or killed before its first checkpoint:
+            # start again rather than resume someone else's training.
             import shutil
 
             shutil.rmtree(run_dir)
+        if run_dir.is_dir():
+            argv.append("--resume")
+        logs.mkdir(parents=True, exist_ok=True)
+        write_atomic(stamp, chash + "\n")
         train(build_parser().parse_args(argv))
         result["frozen_sha256"] = frozen_checkpoints(run_dir)
         evals = np.load(run_dir / "evaluations.npz")

@@ -26,6 +26,15 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     before = (out / "runs" / "Ours_ALL_s0.json").stat().st_mtime_ns
     main(argv)  # a finished run (same config hash) is skipped
     assert (out / "runs" / "Ours_ALL_s0.json").stat().st_mtime_ns == before
+    # A training folder left by another protocol or version is not resumed: it is trained again.
+    logs = out / "logs" / "BASELINE_s0"
+    (logs / "config_hash").write_text("another\n")
+    (out / "runs" / "BASELINE_s0.json").unlink()
+    first = (logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml").stat().st_mtime_ns
+    main([*argv[:-3], "BASELINE"])
+    assert (logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml").stat().st_mtime_ns != first
+    rerun = json.loads((out / "runs" / "BASELINE_s0.json").read_text())
+    assert (logs / "config_hash").read_text().strip() == rerun["config_hash"]
 
 
 def test_paired_test_finds_a_real_difference_and_not_a_null_one():
