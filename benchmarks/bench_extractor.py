@@ -10,7 +10,8 @@ It prints
    a cheap fake env that emits the AffNav observation contract (with ``frame_index``), in the
    same process and interleaved rounds: OMGExtractor(cpu) and (paper) reading their frozen
    outputs from offline feature tables (as ``affnav_sb3.train`` does), OMGExtractor(cpu)
-   computing them live (the route before tables), and SB3's default ``CombinedExtractor``.
+   computing them live (the route before tables), SB3's default ``CombinedExtractor``, and
+   SB3's floor: an extractor that computes nothing (:class:`FloorExtractor`).
    The last line is the ratio OMG(cpu, table) / CombinedExtractor (target >= 1.0).
 
 The graph has the size expected of the AffNav dataset (5 manipulations, 32 tool types, 60
@@ -34,6 +35,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import A2C
 from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from affnav_sb3.extractors.omg import OMGExtractor, omg_policy_kwargs
@@ -132,6 +134,18 @@ def time_forward_backward(
     return float(np.median(times[2:]))
 
 
+class FloorExtractor(BaseFeaturesExtractor):
+    """Reads one number of the observation and computes nothing: A2C with it measures SB3's
+    own per-step cost (rollout buffer, ``DummyVecEnv`` with Dict observations, the update) on
+    the fake env, the ceiling of any extractor's env-steps/s in this loop."""
+
+    def __init__(self, observation_space: spaces.Dict) -> None:
+        super().__init__(observation_space, features_dim=1)
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        return observations["frame_index"]
+
+
 def make_a2c(policy_kwargs: dict[str, Any] | None, seed: int = 0, table: bool = False) -> A2C:
     """A2C on 12 fake envs; ``table``: attach in-memory feature tables of the frame pool, as
     ``affnav_sb3.features.attach`` attaches the dataset's."""
@@ -196,6 +210,9 @@ def main() -> None:
         kw = omg_policy_kwargs(graph, gcn_widths=w)
         models[f"OMG(GCN {w}, table)"] = make_a2c(kw, table=True)
     models["CombinedExtractor (SB3)"] = make_a2c(None)
+    models["SB3 floor (no extractor)"] = make_a2c(
+        dict(features_extractor_class=FloorExtractor, net_arch=[64])
+    )
     rates: dict[str, list[float]] = {k: [] for k in models}
     for _ in range(args.rounds):
         for name, model in models.items():
@@ -207,7 +224,7 @@ def main() -> None:
         runs = ", ".join(f"{r:.0f}" for r in rates[name])
         print(f"  {name:30s}: {med[name]:7.0f} {best[name]:7.0f}   (runs: {runs})")
     combined = med["CombinedExtractor (SB3)"]
-    for name in ("OMG(paper, table)", "OMG(cpu, live)"):
+    for name in ("OMG(paper, table)", "OMG(cpu, live)", "SB3 floor (no extractor)"):
         print(f"  ratio {name} / Combined (median): {med[name] / combined:.2f}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     ratio = med["OMG(cpu, table)"] / combined

@@ -147,6 +147,21 @@ def test_detector_noise_and_extra_keys(tiny_dataset):
     assert not obs["detections"].any()
 
 
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"max_steps": 0}, "max_steps must be None or an integer >= 1, got 0"),
+        ({"max_steps": -3}, "max_steps must be None or an integer >= 1"),
+        ({"max_steps": 2.5}, "max_steps must be None or an integer >= 1"),
+        ({"image_size": 0}, "image_size must be an integer >= 1, got 0"),
+        ({"image_size": "64"}, "image_size must be an integer >= 1"),
+    ],
+)
+def test_bad_sizes_are_refused(tiny_dataset, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, **kwargs)
+
+
 def test_bad_input_messages(tiny_dataset, tmp_path):
     with pytest.raises(ValueError, match="train, val, test"):
         gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="dev")
@@ -156,8 +171,11 @@ def test_bad_input_messages(tiny_dataset, tmp_path):
         gym.make("AffNav/AffordanceNav-v0", dataset=tmp_path / "missing")
     env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val")
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="0-5"):
-        env.unwrapped.step(7)
+    for action in (7, -1, 5.5, "1", True, np.array([1, 2])):
+        with pytest.raises(ValueError, match="not an integer in 0-5"):
+            env.unwrapped.step(action)
+    env.unwrapped.step(np.array([0]))  # what a VecEnv passes
+    env.unwrapped.step(np.int64(1))
     with pytest.raises(ValueError, match="episode_id"):
         env.reset(options={"episode_id": 10_000})
     train = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)

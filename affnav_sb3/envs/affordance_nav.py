@@ -120,6 +120,15 @@ def _distances_to_targets(data: Dataset, scene: str, affordance: str) -> np.ndar
     return _DISTANCES[key]
 
 
+def _as_int(value: object) -> int | None:
+    """``value`` as an int when it is one integer (a Python or NumPy integer, or a one-element
+    integer array as a VecEnv passes), else None: ``5.5``, ``"1"`` and ``True`` are not."""
+    a = np.asarray(value)
+    if a.size != 1 or a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
+        return None
+    return int(a.reshape(()))
+
+
 class AffordanceNavEnv(gym.Env):
     """Affordance navigation on a mined dataset (see the module docstring).
 
@@ -160,6 +169,10 @@ class AffordanceNavEnv(gym.Env):
             )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"Unknown render_mode {render_mode!r}; valid: rgb_array")
+        if _as_int(image_size) is None or image_size < 1:
+            raise ValueError(f"image_size must be an integer >= 1, got {image_size!r}")
+        if max_steps is not None and (_as_int(max_steps) is None or max_steps < 1):
+            raise ValueError(f"max_steps must be None or an integer >= 1, got {max_steps!r}")
         root = default_dataset() if dataset is None else Path(dataset).expanduser()
         self.data = Dataset.load(root)
         self.split, self.size, self.render_mode = split, image_size, render_mode
@@ -314,14 +327,12 @@ class AffordanceNavEnv(gym.Env):
     def step(self, action):
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        if not self.action_space.contains(action) and not (
-            np.ndim(action) == 0 and int(action) in range(len(ACTIONS))
-        ):
+        a = _as_int(action)
+        if a is None or a not in range(len(ACTIONS)):
             raise ValueError(
-                f"action {action!r} out of range; valid: 0-{len(ACTIONS) - 1} "
+                f"action {action!r} is not an integer in 0-{len(ACTIONS) - 1} "
                 f"({', '.join(ACTIONS)})"
             )
-        a = int(action)
         self.path_length += 1
         terminated, reward, success = False, STEP_PENALTY, False
         if ACTIONS[a] == "Done":
