@@ -491,6 +491,7 @@ def train(args: argparse.Namespace) -> dict:
     from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
     from affnav_sb3.envs.affordance_nav import default_dataset
     from affnav_sb3.models import check_dataset, dataset_identity, stamp
+    from affnav_sb3.policy_kwargs import parse_policy_kwargs
     from affnav_sb3.rollout import EVAL_ENVS
 
     th.set_num_threads(args.num_threads)
@@ -504,7 +505,8 @@ def train(args: argparse.Namespace) -> dict:
     if args.algo == "recurrent_ppo":
         policy = POLICIES["recurrent_ppo"]
     extra = hp.pop("policy_kwargs", "{}")
-    extra = eval(extra, {"th": th, "nn": th.nn}) if isinstance(extra, str) else dict(extra)  # noqa: S307 - rl-zoo semantics
+    # rl_zoo3 eval()s this string; parsed instead, so that a shared YAML file is not code.
+    extra = parse_policy_kwargs(extra) if isinstance(extra, str) else dict(extra)
     check_hyperparams(args.algo, hp)
     env_kwargs = parse_params(args.env_kwargs)
     eval_kwargs = env_kwargs if args.eval_env_kwargs is None else parse_params(args.eval_env_kwargs)

@@ -67,8 +67,19 @@ def test_same_seed_same_rollout_and_pickle(tiny_dataset):
     b = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
     assert _rollout(a, 3) == _rollout(b, 3)
     assert _rollout(a, 3) != _rollout(a, 4)
+    # A round trip (as SubprocVecEnv does) gives an env that plays the same seeded rollout,
+    # and a copy taken mid-episode continues exactly as the original does.
     c = pickle.loads(pickle.dumps(a.unwrapped))
     assert c.observation_space == a.observation_space
+    assert _rollout(c, 3) == _rollout(b.unwrapped, 3)
+    for _ in range(7):
+        b.unwrapped.step(0)
+    d = pickle.loads(pickle.dumps(b.unwrapped))
+
+    def play(env):
+        return [(int(o["rgb"].sum()), r, t) for o, r, t, *_ in map(env.step, (1, 0, 2, 0, 5))]
+
+    assert play(d) == play(b.unwrapped)
 
 
 def test_cache_and_live_backends_are_pixel_identical(tiny_dataset):
@@ -207,3 +218,45 @@ def test_evaluate_command_writes_results_tables_and_video(tiny_dataset, tmp_path
     assert "L≥5" in tables and "Heat" in tables and "100.0" in tables
     with pytest.raises(SystemExit, match="valid agents: random, oracle, forward"):
         main(["--agent", "walker", "--dataset", str(tiny_dataset)])
+
+
+def _open_room():
+    from affnav_sb3.world.floorplans import Floorplan
+    from affnav_sb3.world.grid import NavGrid
+
+    room = Floorplan("Hand", 0, "Kitchen", "train", 1.25, 1.25, (), (1, 1, 1), (1, 1, 1))
+    return NavGrid(room)  # an empty 4 x 4 grid of positions, every move free
+
+
+def test_nearest_targets_counts_ties_and_only_ties():
+    from affnav_sb3.benchmark.episodes import nearest_targets
+
+    grid = _open_room()
+    start = grid.state_id(grid.position_index(0.5, 0.5), 0, 0)
+    turned = {
+        "ahead": start,
+        "left": grid.transitions[start, 1],
+        "right": grid.transitions[start, 2],
+    }
+    ahead, left, right = (grid.decode(int(grid.transitions[s, 0]))[0] for s in turned.values())
+    assert len({ahead, left, right, grid.decode(start)[0]}) == 4
+    # Left and right are both one turn and one move away: a tie, both count.
+    assert sorted(nearest_targets(grid, start, [left, right])) == sorted([left, right])
+    # Ahead is one move away, left two: only ahead is nearest.
+    assert nearest_targets(grid, start, [left, ahead]) == [ahead]
+
+
+def test_done_at_a_target_that_is_not_the_nearest_earns_4(tiny_dataset):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val").unwrapped
+    k, others = next(
+        (k, sorted(set(e["target_places"]) - set(e["nearest_targets"])))
+        for k, e in enumerate(env.episodes)
+        if set(e["target_places"]) - set(e["nearest_targets"])
+    )
+    env.reset(options={"episode_id": k})
+    to_goal = env.grid.distances_to([others[0]])
+    while to_goal[env.state] > 0:  # walk a shortest path to that place
+        env.step(min(range(5), key=lambda a: to_goal[env.grid.transitions[env.state, a]]))
+    _, reward, terminated, _, info = env.step(5)
+    assert terminated and info["is_success"] and reward == 4.0
+    assert info["spl"] < 1.0

@@ -150,13 +150,54 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
         (["-params", "n_stepz:5"], "unknown hyperparameters ['n_stepz'] for a2c"),
         (["-params", "n_steps:five"], "hyperparameter n_steps: 'five' is not a number"),
         (["--eval-episodes", "0"], "--eval-episodes 0: must be >= 1"),
+        (
+            ["-params", "policy_kwargs:__import__('pathlib').Path('pwned').touch()"],
+            "policy_kwargs: \"__import__('pathlib').Path('pwned').touch()\" is not allowed",
+        ),
     ],
 )
 def test_bad_input_is_one_line(extra, message, tiny_dataset, tmp_path):
-    out = _train(_common(tiny_dataset, tmp_path) + extra, timeout=120)
+    out = _train(_common(tiny_dataset, tmp_path) + extra, timeout=120, cwd=tmp_path)
     assert out.returncode != 0
     assert out.stderr.strip().splitlines()[-1].startswith("error: " + message)
     assert "Traceback" not in out.stderr
+    assert not (tmp_path / "pwned").exists()
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "dict(optimizer_class=th.optim.Adam, optimizer_kwargs=dict(eps=1e-5))",
+        "{'net_arch': [64, 64], 'activation_fn': nn.Tanh, 'log_std_init': -2}",
+        "dict(net_arch=dict(pi=[32], vf=[32]), ortho_init=False)",
+    ],
+)
+def test_policy_kwargs_strings_parse_to_what_eval_gives(text):
+    import torch as th
+
+    from affnav_sb3.policy_kwargs import parse_policy_kwargs
+
+    assert parse_policy_kwargs(text) == eval(text, {"th": th, "nn": th.nn})  # noqa: S307
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "__import__('os').system('true')",
+        "dict(a=open('x'))",
+        "th.load('model.pt')",
+        "nn.Module",
+        "[1, 2]",
+        "dict(**{'a': 1})",
+        "dict(a=",
+    ],
+)
+def test_policy_kwargs_refuses_code(text):
+    from affnav_sb3.models import UsageError
+    from affnav_sb3.policy_kwargs import parse_policy_kwargs
+
+    with pytest.raises(UsageError, match="policy_kwargs"):
+        parse_policy_kwargs(text)
 
 
 def test_bad_yaml_and_missing_dataset(tiny_dataset, tmp_path):
