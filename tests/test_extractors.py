@@ -17,6 +17,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import A2C
 from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from affnav_sb3.extractors import ABLATIONS, OMGExtractor, omg_policy_kwargs
 from affnav_sb3.extractors.omg import FrozenModule, FrozenOutputCache, roi_average_pool
@@ -397,18 +398,34 @@ def test_policy_kwargs_are_plain_data(graph: OMGraph) -> None:
     assert pickle.loads(pickle.dumps(kwargs)) == kwargs
 
 
+def done_preference(model: A2C, n: int = 200) -> float:
+    """P(Done | tool 0 detected) - P(Done | not detected) over fresh toy observations."""
+    env = ContractEnv()
+    env.reset(seed=123)
+    raw = [env._obs() for _ in range(n)]
+    obs = {k: np.stack([o[k] for o in raw]) for k in raw[0]}
+    with th.no_grad():
+        dist = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0])
+    done = dist.distribution.probs[:, 5].numpy()
+    seen = obs["detections"][:, 0, 0] > 0
+    return float(done[seen].mean() - done[~seen].mean())
+
+
 def test_a2c_learns_saves_and_reloads_in_a_fresh_process(graph: OMGraph, tmp_path: Path) -> None:
     th.manual_seed(0)
     model = A2C(
         "MultiInputPolicy",
-        ContractEnv(),
+        DummyVecEnv([ContractEnv] * 4),
         n_steps=8,
         seed=0,
         device="cpu",
         policy_kwargs=omg_policy_kwargs(graph, **SMALL),
     )
-    model.learn(64)
-    assert model.num_timesteps == 64
+    # The toy task pays for Done only when tool 0 is detected: a policy that learns it says
+    # Done far more often when the tool node is lit. Untrained, the two are equal.
+    assert abs(done_preference(model)) < 0.02
+    model.learn(4096)
+    assert done_preference(model) > 0.25
     space = model.observation_space
     space.seed(1)
     raw = [space.sample() for _ in range(16)]
