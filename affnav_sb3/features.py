@@ -32,7 +32,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
-from affnav_sb3.benchmark.store import DatasetError, sha256_file, write_atomic
+from affnav_sb3.benchmark.store import DatasetError, cache_root, sha256_file, write_atomic
 from affnav_sb3.envs.affordance_nav import Dataset
 from affnav_sb3.envs.frames import CacheBackend
 from affnav_sb3.perception.detector import detector_for_scene
@@ -50,7 +50,7 @@ def table_dir(dataset: str | os.PathLike[str], network: str, key: str, image_siz
     """
     root = Path(dataset).expanduser().resolve()
     manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
-    return root / "features" / f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
+    return cache_root(root) / "features" / f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
 
 
 class FeatureTable:

@@ -260,3 +260,23 @@ def test_done_at_a_target_that_is_not_the_nearest_earns_4(tiny_dataset):
     _, reward, terminated, _, info = env.step(5)
     assert terminated and info["is_success"] and reward == 4.0
     assert info["spl"] < 1.0
+
+
+def test_affnav_cache_moves_the_frame_cache_out_of_the_dataset(tiny_dataset, tmp_path, monkeypatch):
+    from affnav_sb3.benchmark.store import cache_root
+
+    plain = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val").unwrapped
+    scene = plain.scene_names[0]
+    k = next(i for i, e in enumerate(plain.episodes) if e["scene"] == scene)
+    a, _ = plain.reset(options={"episode_id": k})  # its frames go to the dataset folder
+    before = sorted((tiny_dataset / "frames").glob("*"))
+    monkeypatch.setenv("AFFNAV_CACHE", str(tmp_path / "cache"))
+    moved = gym.make(
+        "AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val", scenes=[scene]
+    ).unwrapped
+    b, _ = moved.reset(options={"episode_id": moved.episodes.index(plain.episodes[k])})
+    np.testing.assert_array_equal(a["rgb"], b["rgb"])
+    root = cache_root(tiny_dataset)
+    assert root.parent == tmp_path / "cache" and root.name.startswith(tiny_dataset.name + "-")
+    assert len(list((root / "frames").glob(f"{scene}_64.*"))) == 4
+    assert sorted((tiny_dataset / "frames").glob("*")) == before  # the dataset is untouched

@@ -242,20 +242,14 @@ def label_frame(instance: np.ndarray, outcomes: dict[int, int]) -> tuple[np.ndar
 
 # -------------------------------------------------------------------------------- frame cache
 def frame_paths(dataset: Path, scene: str, size: int = FRAME_SIZE) -> tuple[Path, Path, Path]:
-    """``(rgb, instance, sha256 sidecar)`` paths of one scene's frame cache (the naming of
-    ``affnav_sb3.envs.frames.CacheBackend``, replicated because the data layer must not import
-    the envs).
+    """``(rgb, instance, sha256 sidecar)`` paths of one scene's frame cache.
 
     :param dataset: dataset folder.
     :param scene: scene name such as ``"FloorPlan1_0"``.
     :param size: image side.
     """
-    base = Path(dataset) / "frames" / f"{scene}_{size}"
-    return (
-        base.with_suffix(".rgb.npy"),
-        base.with_suffix(".inst.npy"),
-        base.with_suffix(".sha256"),
-    )
+    rgb, inst, _, sidecar = store.frame_paths(dataset, scene, size)
+    return rgb, inst, sidecar
 
 
 def load_scene_frames(

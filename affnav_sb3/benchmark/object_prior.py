@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from affnav_sb3.benchmark.store import DatasetError, read_json, sha256_file
+from affnav_sb3.benchmark.store import DatasetError, frame_paths, read_json, sha256_file
 
 __all__ = ["MIN_PIXELS", "MIN_SHARE", "MIN_VIEWS", "covisibility_counts", "object_prior"]
 
@@ -75,8 +75,7 @@ def _train_scenes(root: Path) -> list[str]:
 def _instance_maps(root: Path, scene: str, size: int) -> np.ndarray:
     """The scene's instance maps ``(n_states, size, size)``, checked against the frame cache's
     SHA-256 sidecar (rgb, inst, det hashes in that order)."""
-    base = root / "frames" / f"{scene}_{size}"
-    path, sidecar = base.with_suffix(".inst.npy"), base.with_suffix(".sha256")
+    _, path, _, sidecar = frame_paths(root, scene, size)
     if not path.is_file() or not sidecar.is_file():
         raise DatasetError(
             f"no frame cache for scene {scene} at {path}; render it first with python -m "

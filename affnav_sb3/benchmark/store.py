@@ -67,6 +67,37 @@ def rebuild_hint(root: Path, preset: str | None = None, fresh: bool = False) -> 
     )
 
 
+def cache_root(root: str | os.PathLike[str]) -> Path:
+    """Where a dataset's derived caches (``frames/``, ``features/``) live: the dataset folder
+    itself, or ``$AFFNAV_CACHE/<name>-<manifest SHA-256>`` when ``AFFNAV_CACHE`` is set (a
+    bigger or faster disk, or a read-only dataset). Keyed by the manifest, so two versions of
+    a dataset never share a cache.
+
+    :param root: the dataset folder.
+    """
+    root = Path(root).expanduser()
+    base = os.environ.get("AFFNAV_CACHE")
+    if not base:
+        return root
+    manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
+    return Path(base).expanduser() / f"{root.resolve().name}-{manifest[:16]}"
+
+
+def frame_paths(
+    root: str | os.PathLike[str], scene: str, size: int, frames: Path | None = None
+) -> tuple[Path, ...]:
+    """``(rgb, instance, detections, SHA-256 sidecar)`` files of one scene's frame cache.
+
+    :param root: the dataset folder.
+    :param scene: a scene name such as ``"FloorPlan1_0"``.
+    :param size: the frames' side in pixels.
+    :param frames: the frames folder, when the caller fixed it already (default:
+        ``cache_root(root) / "frames"``).
+    """
+    base = (frames or cache_root(root) / "frames") / f"{scene}_{size}"
+    return tuple(base.with_suffix(s) for s in (".rgb.npy", ".inst.npy", ".det.npy", ".sha256"))
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -13,7 +13,13 @@ import numpy as np
 from tqdm import tqdm
 
 from affnav_sb3.benchmark.episodes import grid_for
-from affnav_sb3.benchmark.store import DatasetError, sha256_file, write_atomic
+from affnav_sb3.benchmark.store import (
+    DatasetError,
+    cache_root,
+    frame_paths,
+    sha256_file,
+    write_atomic,
+)
 
 
 @dataclass
@@ -57,19 +63,20 @@ class LiveBackend:
 
 
 class CacheBackend:
-    """Every agent state of a scene pre-rendered into ``DIR/frames/<scene>_<size>.npz`` arrays,
+    """Every agent state of a scene pre-rendered into ``frames/<scene>_<size>.*.npy`` arrays (in
+    the dataset folder, or under ``$AFFNAV_CACHE``: :func:`~affnav_sb3.benchmark.store.cache_root`),
     memory-mapped, and checked against a SHA-256 sidecar. Missing scenes are rendered lazily."""
 
     def __init__(self, dataset: Path, size: int, detector_for, show_progress: bool = True):
-        self.root = Path(dataset) / "frames"
+        self.dataset = Path(dataset)
+        self.root = cache_root(dataset) / "frames"
         self.size = size
         self.detector_for = detector_for  # record -> GroundTruthDetector
         self.show_progress = show_progress
         self._open: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _paths(self, name: str) -> tuple[Path, Path, Path]:
-        base = self.root / f"{name}_{self.size}"
-        return tuple(base.with_suffix(s) for s in (".rgb.npy", ".inst.npy", ".det.npy", ".sha256"))
+    def _paths(self, name: str) -> tuple[Path, ...]:
+        return frame_paths(self.dataset, name, self.size, frames=self.root)
 
     def build(self, record: dict) -> None:
         """Render all states of one scene (what ``collect --frames`` runs)."""
