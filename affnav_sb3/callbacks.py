@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from affnav_sb3.benchmark.episodes import stratified_subset
+from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, summarize
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
 
@@ -32,7 +32,7 @@ class AffNavEvalCallback(BaseCallback):
     keep ``best_model.zip`` and append to ``evaluations.npz``. Also logs rollout SR/SPL and
     env-steps/s.
 
-    The subset is :func:`~affnav_sb3.benchmark.episodes.stratified_subset`: every manipulation
+    The subset is :func:`~affnav_sb3.dataset.episodes.stratified_subset`: every manipulation
     in proportion and every val scene present, so the best model is not picked on one kitchen.
 
     :param eval_envs: val envs stepped together (one batched forward per step).

@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from affnav_sb3.benchmark import store
-from affnav_sb3.benchmark.affordances import candidate_affordances
-from affnav_sb3.benchmark.episodes import fixed_episodes
+from affnav_sb3.dataset import store
+from affnav_sb3.dataset.affordances import candidate_affordances
+from affnav_sb3.dataset.episodes import fixed_episodes
+from affnav_sb3.dataset.frames import render_frames
 from affnav_sb3.planning import MANIPULATIONS
 from affnav_sb3.world.catalog import tool_type_names
 from affnav_sb3.world.floorplans import GENERATOR_VERSION, floorplan_names
@@ -33,7 +34,19 @@ PRESETS = {
     "small": {"floorplans": {"train": 3, "val": 1, "test": 1}, "variants": 2, "episodes": 1000},
     "full": {"floorplans": {"train": 20, "val": 5, "test": 5}, "variants": 5, "episodes": 1000},
 }
-DEFAULT_ROOT = Path(os.environ.get("AFFNAV_HOME", Path.home() / ".cache" / "affnav_sb3"))
+DEFAULT_ROOT = store.DEFAULT_ROOT
+
+
+def default_dataset() -> Path:
+    """The default ``small`` dataset in the user's cache, built with a progress bar if absent
+    (the main job's first run builds it; the env itself only reads datasets)."""
+    root = DEFAULT_ROOT / store.DEFAULT_PRESET
+    if not (root / "manifest.json").is_file():
+        print(f"affnav_sb3: building the default 'small' dataset in {root} (a few minutes, once)")
+        collect(store.DEFAULT_PRESET, root, workers=2, resume=True)
+    return root
+
+
 _PLANNER = None
 
 
@@ -154,7 +167,7 @@ def preset_scenes(preset: str, seed: int = 0) -> list[tuple[str, int, str]]:
 def mine_scene(task: tuple[str, int, str]) -> dict:
     """Mine one scene into its ``scene.json`` record (runs in a worker)."""
     global _PLANNER
-    from affnav_sb3.benchmark.mining import SceneMiner
+    from affnav_sb3.dataset.mining import SceneMiner
     from affnav_sb3.planning import Planner
     from affnav_sb3.world.scene import Scene
 
@@ -424,19 +437,6 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     print(f"dataset written to {out}")
-
-
-def render_frames(root: Path, sizes: list[int]) -> None:
-    """Pre-render (or verify) the cache backend's frames of every scene."""
-    from affnav_sb3.envs.affordance_nav import Dataset
-    from affnav_sb3.envs.frames import CacheBackend
-    from affnav_sb3.perception.detector import detector_for_scene
-
-    data = Dataset.load(root)
-    for size in sizes:
-        cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
-        for rec in tqdm(list(data.scenes.values()), desc=f"frames {size}px", unit="scene"):
-            cache._load(rec)
 
 
 if __name__ == "__main__":

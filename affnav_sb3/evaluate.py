@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 import affnav_sb3  # noqa: F401  (registers the envs)
 from affnav_sb3.agents import AGENTS, make_agent
-from affnav_sb3.benchmark.store import DatasetError, write_atomic
+from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.metrics import format_tables, record_from_info, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS, model_predictor, run_fixed_episodes
@@ -116,6 +116,10 @@ def evaluate(
     """
     if n_envs < 1:
         raise UsageError(f"n_envs must be >= 1, got {n_envs}")
+    if dataset is None:
+        from affnav_sb3.collect import default_dataset
+
+        dataset = default_dataset()
 
     def make() -> gym.Env:
         return gym.make(

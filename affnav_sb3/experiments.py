@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from affnav_sb3.benchmark.store import write_atomic
+from affnav_sb3.dataset.store import write_atomic
 from affnav_sb3.metrics import MANIPULATIONS, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS

@@ -32,10 +32,10 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
-from affnav_sb3.benchmark.store import DatasetError, cache_root, sha256_file, write_atomic
-from affnav_sb3.envs.affordance_nav import Dataset
-from affnav_sb3.envs.frames import CacheBackend
-from affnav_sb3.perception.detector import detector_for_scene
+from affnav_sb3.dataset.detections import detector_for_scene
+from affnav_sb3.dataset.folder import Dataset
+from affnav_sb3.dataset.frames import CacheBackend
+from affnav_sb3.dataset.store import DatasetError, cache_root, sha256_file, write_atomic
 
 log = logging.getLogger(__name__)
 BATCH = 256

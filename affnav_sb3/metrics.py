@@ -25,6 +25,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from affnav_sb3.planning.problem import MANIPULATIONS
+
 __all__ = [
     "L_MIN",
     "MANIPULATIONS",
@@ -36,7 +38,6 @@ __all__ = [
     "summarize",
 ]
 
-MANIPULATIONS: tuple[str, ...] = ("Heat", "Cool", "Wash", "Put", "Store")
 L_MIN = 5  # the paper's "L >= 5" subset: episodes that need at least 5 actions
 
 

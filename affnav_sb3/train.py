@@ -19,8 +19,8 @@ from pathlib import Path
 
 import yaml
 
-from affnav_sb3.benchmark.store import DatasetError, write_atomic
 from affnav_sb3.callbacks import save_atomic as _save_atomic
+from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.models import ALGOS, UsageError, algo_class, load_model
 
 __all__ = ["ALGOS", "UsageError", "build_parser", "load_model", "main", "train"]
@@ -252,7 +252,7 @@ def _objnav_kwargs(dataset: Path, graph, encoder: str | None, word_vectors: Path
     co-visibility prior of the training scenes (the frame caches are rendered first)."""
     import hashlib
 
-    from affnav_sb3.benchmark.object_prior import MIN_SHARE, MIN_VIEWS, object_prior
+    from affnav_sb3.dataset.object_prior import MIN_SHARE, MIN_VIEWS, object_prior
     from affnav_sb3.extractors.objnav import objnav_policy_kwargs
     from affnav_sb3.perception.embeddings import load_word_vectors
     from affnav_sb3.perception.train_manipulation import object_type_names
@@ -277,9 +277,9 @@ def _objnav_kwargs(dataset: Path, graph, encoder: str | None, word_vectors: Path
 
 
 def _render_train_frames(dataset: Path) -> None:
-    from affnav_sb3.envs.affordance_nav import Dataset
-    from affnav_sb3.envs.frames import CacheBackend
-    from affnav_sb3.perception.detector import detector_for_scene
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.dataset.frames import CacheBackend
 
     data = Dataset.load(dataset)
     cache = CacheBackend(Path(dataset), 64, lambda rec: detector_for_scene(rec, data.tools))
@@ -489,7 +489,7 @@ def train(args: argparse.Namespace) -> dict:
 
     import affnav_sb3
     from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
-    from affnav_sb3.envs.affordance_nav import default_dataset
+    from affnav_sb3.collect import default_dataset
     from affnav_sb3.models import check_dataset, dataset_identity, stamp
     from affnav_sb3.policy_kwargs import parse_policy_kwargs
     from affnav_sb3.rollout import EVAL_ENVS

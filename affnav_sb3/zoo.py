@@ -17,7 +17,7 @@ import torch as th
 
 def zoo_hyperparams(algo: str) -> dict:
     """``{env_id: hyperparams}`` for rl_zoo3, with the OMG extractor in ``policy_kwargs``."""
-    from affnav_sb3.envs.affordance_nav import default_dataset
+    from affnav_sb3.collect import default_dataset
     from affnav_sb3.train import ENV_ID, extractor_setup, load_hyperparams
 
     dataset = default_dataset()

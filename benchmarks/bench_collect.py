@@ -59,7 +59,7 @@ def bench_preset(preset: str, workers: int, seed: int) -> None:
 
 
 def bench_planner(floorplan: str, variant: int) -> None:
-    from affnav_sb3.benchmark.mining import SceneMiner
+    from affnav_sb3.dataset.mining import SceneMiner
     from affnav_sb3.planning import Planner
     from affnav_sb3.world.scene import Scene
 

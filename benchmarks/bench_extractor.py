@@ -40,7 +40,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from affnav_sb3.extractors.omg import OMGExtractor, omg_policy_kwargs
 from affnav_sb3.graph.gcn import GCN_PRESETS
-from affnav_sb3.graph.omg import MANIPULATIONS, OMGraph, hashed_word_vectors
+from affnav_sb3.graph.omg import OMGraph, hashed_word_vectors
+from affnav_sb3.planning.problem import MANIPULATIONS
 
 N_TOOLS, N_TARGETS, IMAGE = 32, 60, 64
 

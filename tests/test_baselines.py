@@ -16,8 +16,8 @@ from gymnasium import spaces
 from stable_baselines3 import A2C
 from stable_baselines3.common.preprocessing import preprocess_obs
 
-from affnav_sb3.benchmark.object_prior import MIN_PIXELS, covisibility_counts, object_prior
-from affnav_sb3.benchmark.store import DatasetError
+from affnav_sb3.dataset.object_prior import MIN_PIXELS, covisibility_counts, object_prior
+from affnav_sb3.dataset.store import DatasetError
 from affnav_sb3.extractors.frozen import FRAME_KEY
 from affnav_sb3.extractors.intexp import (
     IntExpExtractor,
@@ -395,9 +395,9 @@ def test_object_type_count_mismatch_and_other_bad_inputs_are_one_line(tmp_path: 
 def prior_scenes(tiny_dataset) -> tuple[Path, list[str], list[str]]:
     """The two smallest training scenes of tiny (a bedroom and a bathroom), their frame cache
     rendered (about 13 s), and every object type of the dataset."""
-    from affnav_sb3.envs.affordance_nav import Dataset
-    from affnav_sb3.envs.frames import CacheBackend
-    from affnav_sb3.perception.detector import detector_for_scene
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.dataset.frames import CacheBackend
 
     data = Dataset.load(tiny_dataset)
     train = [n for n, r in data.scenes.items() if r["split"] == "train"]
@@ -432,7 +432,7 @@ def _strided_counts(root: Path, scenes: list[str], types: list[str], step: int) 
     """covisibility_counts on every ``step``-th view, through a copy of the frame cache."""
     import tempfile
 
-    from affnav_sb3.benchmark.store import sha256_file
+    from affnav_sb3.dataset.store import sha256_file
 
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp)

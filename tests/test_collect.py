@@ -9,10 +9,10 @@ import time
 
 import pytest
 
-from affnav_sb3.benchmark import store
-from affnav_sb3.benchmark.affordances import Affordance, candidate_affordances, parse_affordance
-from affnav_sb3.benchmark.mining import SceneMiner
 from affnav_sb3.collect import UsageError, collect, preset_scenes
+from affnav_sb3.dataset import store
+from affnav_sb3.dataset.affordances import Affordance, candidate_affordances, parse_affordance
+from affnav_sb3.dataset.mining import SceneMiner
 from affnav_sb3.planning import Planner
 from affnav_sb3.world.floorplans import floorplan_names
 from affnav_sb3.world.scene import Scene
@@ -107,7 +107,7 @@ def test_mined_places_reexecute(tiny_dataset):
         for phrase in rng.choice(sorted(rec["targets"]), size=4, replace=False):
             k = int(rng.choice(rec["targets"][phrase]))
             tools = sorted(i for i in miner.visible[k] if scene.objects[i].kind.is_tool)
-            from affnav_sb3.benchmark.mining import tool_facts
+            from affnav_sb3.dataset.mining import tool_facts
 
             miner._exec_cache.clear()
             ok, _ = miner._afford(

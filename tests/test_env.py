@@ -13,7 +13,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import affnav_sb3
 from affnav_sb3.agents import make_agent
-from affnav_sb3.benchmark.store import DatasetError
+from affnav_sb3.dataset.store import DatasetError
 from affnav_sb3.evaluate import run_episodes
 from affnav_sb3.metrics import summarize
 
@@ -229,7 +229,7 @@ def _open_room():
 
 
 def test_nearest_targets_counts_ties_and_only_ties():
-    from affnav_sb3.benchmark.episodes import nearest_targets
+    from affnav_sb3.dataset.episodes import nearest_targets
 
     grid = _open_room()
     start = grid.state_id(grid.position_index(0.5, 0.5), 0, 0)
@@ -263,7 +263,7 @@ def test_done_at_a_target_that_is_not_the_nearest_earns_4(tiny_dataset):
 
 
 def test_affnav_cache_moves_the_frame_cache_out_of_the_dataset(tiny_dataset, tmp_path, monkeypatch):
-    from affnav_sb3.benchmark.store import cache_root
+    from affnav_sb3.dataset.store import cache_root
 
     plain = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val").unwrapped
     scene = plain.scene_names[0]

@@ -15,7 +15,7 @@ import torch as th
 import yaml
 
 import affnav_sb3  # noqa: F401
-from affnav_sb3.benchmark.episodes import stratified_subset
+from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.extractors import OMGExtractor
 from affnav_sb3.graph import OMGraph
 from affnav_sb3.models import UsageError, check_dataset
@@ -42,7 +42,7 @@ def frozen_nets(tiny_dataset, tmp_path_factory) -> dict[str, Path]:
 
 def smallest_scene(dataset: Path, split: str) -> str:
     """The scene of a split with the fewest agent states: feature tables build per scene."""
-    from affnav_sb3.envs.affordance_nav import Dataset
+    from affnav_sb3.dataset.folder import Dataset
 
     data = Dataset.load(dataset)
     names = [n for n, r in data.scenes.items() if r["split"] == split]
@@ -313,7 +313,7 @@ def test_a_model_refuses_a_dataset_with_another_graph(tiny_dataset, tmp_path) ->
 
 
 def test_stratified_subset_covers_every_manipulation_and_scene(tiny_dataset) -> None:
-    from affnav_sb3.benchmark.store import read_jsonl
+    from affnav_sb3.dataset.store import read_jsonl
 
     episodes = read_jsonl(tiny_dataset, "episodes/val.jsonl")
     picked = stratified_subset(episodes, 20)

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from affnav_sb3.benchmark import store
-from affnav_sb3.perception.detector import DetectorNoise
+from affnav_sb3.dataset import store
+from affnav_sb3.dataset.detections import DetectorNoise
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -245,7 +245,7 @@ def test_other_version_points_at_a_fresh_build(tiny_dataset: Path, tmp_path: Pat
 
 
 def test_manifest_hashes_every_file_the_loader_reads(tiny_dataset: Path, monkeypatch) -> None:
-    from affnav_sb3.envs.affordance_nav import Dataset
+    from affnav_sb3.dataset.folder import Dataset
 
     manifest = store.load_manifest(tiny_dataset)
     read: list[str] = []

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from affnav_sb3.benchmark import landscape_labels as L
-from affnav_sb3.benchmark.episodes import grid_for
+from affnav_sb3.dataset import landscape_labels as L
+from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.perception import landscape as LS
 from affnav_sb3.world.scene import Scene
 
@@ -32,9 +32,9 @@ def records(tiny_dataset):
 @pytest.fixture(scope="module")
 def cached_val(tiny_dataset, records):
     """Render the frame cache of the smallest val scene (as the env's cache backend does)."""
-    from affnav_sb3.envs.affordance_nav import Dataset
-    from affnav_sb3.envs.frames import CacheBackend
-    from affnav_sb3.perception.detector import detector_for_scene
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.dataset.frames import CacheBackend
 
     rec = records[1]
     if not L.frame_paths(tiny_dataset, rec["scene"])[2].is_file():

@@ -3,7 +3,7 @@
 ## Description
 The agent is given an affordance such as "heat bread" and must walk, from egocentric RGB, to any
 place where it can be done, then issue ``Done``. Target places were mined by Algorithm 1
-(:mod:`affnav_sb3.benchmark.mining`).
+(:mod:`affnav_sb3.dataset.mining`).
 
 ## Action Space
 ``Discrete(6)``: MoveAhead, RotateLeft, RotateRight, LookUp, LookDown, Done.
@@ -25,18 +25,18 @@ Done ends the episode. It is truncated after ``max_steps`` (100; 200 in living r
 
 from __future__ import annotations
 
-from functools import cached_property
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from affnav_sb3.benchmark import store
-from affnav_sb3.benchmark.episodes import grid_for, has_start, nearest_targets, sample_episode
-from affnav_sb3.envs.frames import CacheBackend, LiveBackend, View
+from affnav_sb3.dataset import store
+from affnav_sb3.dataset.detections import DetectorNoise, GroundTruthDetector, detector_for_scene
+from affnav_sb3.dataset.episodes import grid_for, has_start, nearest_targets, sample_episode
+from affnav_sb3.dataset.folder import Dataset
+from affnav_sb3.dataset.frames import CacheBackend, LiveBackend, View
 from affnav_sb3.metrics import spl
-from affnav_sb3.perception.detector import DetectorNoise, GroundTruthDetector, detector_for_scene
 from affnav_sb3.planning import MANIPULATIONS
 from affnav_sb3.world.grid import ACTIONS
 
@@ -45,60 +45,6 @@ BACKENDS = ("cache", "live")
 EXTRA_KEYS = ("depth", "segmentation")
 REWARD_NEAREST, REWARD_OTHER, STEP_PENALTY = 5.0, 4.0, -0.01
 MAX_STEPS = {"default": 100, "LivingRoom": 200}
-
-
-def default_dataset() -> Path:
-    """The default ``small`` dataset in the user's cache, built with a progress bar if absent."""
-    from affnav_sb3.collect import DEFAULT_ROOT, collect
-
-    root = DEFAULT_ROOT / "small"
-    if not (root / "manifest.json").is_file():
-        print(f"affnav_sb3: building the default 'small' dataset in {root} (a few minutes, once)")
-        collect("small", root, workers=2, resume=True)
-    return root
-
-
-class Dataset:
-    """What the env reads from a dataset folder (verified once per process)."""
-
-    _loaded: dict[Path, Dataset] = {}
-
-    def __init__(self, root: Path):
-        self.root = root
-        self.manifest = store.load_manifest(root)
-        self.affordances = [
-            a["phrase"] for a in store.read_json(root, "affordances.json")["affordances"]
-        ]
-        graph = store.read_json(root, "graph.json")
-        self.tools: list[str] = graph["tools"]
-        self.targets: list[str] = graph["targets"]
-        self.scenes = {
-            n: store.read_json(root, f"scenes/{n}/scene.json") for n in self.manifest["scenes"]
-        }
-        self.episodes = {s: store.read_jsonl(root, f"episodes/{s}.jsonl") for s in ("val", "test")}
-
-    @cached_property
-    def frame_offsets(self) -> dict[str, int]:
-        """Each scene's first row in the dataset's frame order: scenes in manifest order, the
-        states of each in grid order. Offline feature tables use this order."""
-        out, n = {}, 0
-        for name in self.manifest["scenes"]:
-            out[name] = n
-            n += grid_for(self.scenes[name]["floorplan"]).n_states
-        out[""] = n  # the end, so that n_frames is one lookup
-        return out
-
-    @property
-    def n_frames(self) -> int:
-        """Agent states over all scenes: the rows of a feature table."""
-        return self.frame_offsets[""]
-
-    @classmethod
-    def load(cls, root) -> Dataset:
-        root = Path(root).expanduser().resolve()
-        if root not in cls._loaded:
-            cls._loaded[root] = cls(root)
-        return cls._loaded[root]
 
 
 _DISTANCES: dict[tuple, np.ndarray] = {}
@@ -132,7 +78,9 @@ def _as_int(value: object) -> int | None:
 class AffordanceNavEnv(gym.Env):
     """Affordance navigation on a mined dataset (see the module docstring).
 
-    :param dataset: dataset folder; ``None`` uses (and on first use builds) the default one.
+    :param dataset: dataset folder; ``None`` reads the default one (``$AFFNAV_HOME/small``),
+        which ``python -m affnav_sb3.collect`` or the first ``python -m affnav_sb3.train``
+        builds; the env never builds a dataset itself.
     :param split: ``"train"`` samples episodes on the fly; ``"val"``, ``"test"`` walk fixed files.
     :param image_size: side of the square RGB observation.
     :param backend: ``"cache"`` (pre-rendered, memory-mapped) or ``"live"`` (pybullet per step).
@@ -173,7 +121,9 @@ class AffordanceNavEnv(gym.Env):
             raise ValueError(f"image_size must be an integer >= 1, got {image_size!r}")
         if max_steps is not None and (_as_int(max_steps) is None or max_steps < 1):
             raise ValueError(f"max_steps must be None or an integer >= 1, got {max_steps!r}")
-        root = default_dataset() if dataset is None else Path(dataset).expanduser()
+        # No dataset: the main job's default, which python -m affnav_sb3.collect (or the first
+        # python -m affnav_sb3.train) builds; the env reads datasets and never builds one.
+        root = Path(dataset or store.DEFAULT_ROOT / store.DEFAULT_PRESET).expanduser()
         self.data = Dataset.load(root)
         self.split, self.size, self.render_mode = split, image_size, render_mode
         self.max_steps = max_steps

@@ -21,7 +21,7 @@ Per observation:
      vector; our encoder is trained on exactly the node types, so each node can read its own
      score;
    - adjacency: the prior relation graph ``A`` (built from the training scenes by
-     :func:`affnav_sb3.benchmark.object_prior.object_prior`, standing in for SAVN's Visual
+     :func:`affnav_sb3.dataset.object_prior.object_prior`, standing in for SAVN's Visual
      Genome matrix), normalised ``D^-1/2 (A + I) D^-1/2`` (Kipf & Welling). It is a constant
      buffer, not a parameter: SAVN wraps it in ``nn.Parameter``, but Yang et al. describe a fixed
      prior, and a trainable dense ``A`` would be a different model;
@@ -238,7 +238,7 @@ class ObjNavExtractor(BaselineFeatures):
         :func:`~affnav_sb3.extractors.frozen.network_spec` dict, or None (untrained, seeded,
         with ``len(object_types)`` outputs).
     :param prior: the ``(n, n)`` prior relation matrix over the object types (nested list or
-        array; :func:`affnav_sb3.benchmark.object_prior.object_prior`). Required.
+        array; :func:`affnav_sb3.dataset.object_prior.object_prior`). Required.
     :param object_types: the node names; default the encoder's output names. Required for an
         untrained encoder; when both are given they must agree.
     :param word_vectors: ``(n, d)`` word vector of every object type, in node order (e.g.
@@ -311,7 +311,7 @@ class ObjNavExtractor(BaselineFeatures):
         if prior is None:
             raise ValueError(
                 "ObjNavExtractor needs prior=(n, n) object relations, e.g. "
-                "affnav_sb3.benchmark.object_prior.object_prior(dataset, object_types)"
+                "affnav_sb3.dataset.object_prior.object_prior(dataset, object_types)"
             )
         adjacency = normalized_prior(prior, n)
         if word_vectors is None:

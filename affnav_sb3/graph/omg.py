@@ -36,9 +36,6 @@ import numpy as np
 if TYPE_CHECKING:  # for the annotation only: the graph needs no perception code to run
     from affnav_sb3.perception.embeddings import WordVectors
 
-#: The paper's five manipulations (§2.3), in the order every component indexes them.
-MANIPULATIONS: tuple[str, ...] = ("Heat", "Cool", "Wash", "Put", "Store")
-
 GRAPH_FORMAT = "affnav_sb3.omg"
 GRAPH_FORMAT_VERSION = 1
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import difflib
 import gzip
-import re
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from functools import lru_cache
@@ -34,6 +33,8 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from affnav_sb3.world.catalog import split_words
 
 __all__ = [
     "EXTRA_WORDS",
@@ -80,20 +81,6 @@ _HOW_TO_ADD = (
     "WordVectors.from_sentence_transformer(words) (needs sentence-transformers), "
     "and .extended(...) to add them to this table"
 )
-
-# An acronym run before a capitalised word ("TVStand" -> "TV"), a capitalised or lower-case word,
-# a trailing acronym ("CD"), or digits.
-_WORD_RE = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+")
-
-
-def split_words(name: str) -> list[str]:
-    """Split a type name or phrase into lower-case words.
-
-    CamelCase, spaces, underscores and hyphens all separate words:
-    ``"StoveBurner"`` -> ``["stove", "burner"]``, ``"TVStand"`` -> ``["tv", "stand"]``,
-    ``"CD"`` -> ``["cd"]``, ``"heat bread"`` -> ``["heat", "bread"]``.
-    """
-    return [w.lower() for w in _WORD_RE.findall(name)]
 
 
 def required_vocabulary(type_names: Iterable[str] | None = None) -> list[str]:

@@ -20,7 +20,7 @@ ImageNet ResNet-18 with 80x80 inputs. Here:
   the input, bilinear up-sampling and conv-BN-ReLU after each concatenation, 7 logits at full
   input resolution.
 
-Labels come from the data layer (``affnav_sb3.benchmark.landscape_labels``, probed in the
+Labels come from the data layer (``affnav_sb3.dataset.landscape_labels``, probed in the
 simulator); pixels of floor and walls carry no label and are ignored by the loss.
 """
 
@@ -43,7 +43,7 @@ from affnav_sb3.perception.resnet import ResNet18
 
 CHECKPOINT_FORMAT = "affnav_sb3.interaction_landscape"
 CHECKPOINT_VERSION = 1
-#: Output channels (the same order as ``affnav_sb3.benchmark.landscape_labels.INTERACTIONS``;
+#: Output channels (the same order as ``affnav_sb3.dataset.landscape_labels.INTERACTIONS``;
 #: perception may not import the data layer, so the names are repeated and a test ties them).
 INTERACTIONS: tuple[str, ...] = ("take", "put", "open", "close", "toggle_on", "toggle_off", "slice")
 #: Decoder widths from the deepest up-sampling step to the full-resolution one.

@@ -2,7 +2,7 @@
 
 Trains the INTEXP interaction landscape (:mod:`affnav_sb3.perception.landscape`) on frames of the
 training scenes, labelled per pixel by probing the 7 interactions in the simulator
-(:mod:`affnav_sb3.benchmark.landscape_labels`), and reports per-interaction pixel AP on frames of
+(:mod:`affnav_sb3.dataset.landscape_labels`), and reports per-interaction pixel AP on frames of
 the val scenes. Label statistics and metrics are stored in the checkpoint.
 
 The frame cache (``DIR/frames/<scene>_64.*``) is rendered first if some scene lacks it, as
@@ -71,14 +71,14 @@ def _validate(args: argparse.Namespace) -> None:
 
 
 def _ensure_frames(dataset: Path) -> None:
-    from affnav_sb3.benchmark import store
-    from affnav_sb3.benchmark.landscape_labels import frame_paths
+    from affnav_sb3.dataset import store
+    from affnav_sb3.dataset.landscape_labels import frame_paths
 
     # The manifest was checked already by the caller; only its scene list is needed here.
     names = store.read_json(dataset, "manifest.json")["scenes"]
     missing = [n for n in names if not frame_paths(dataset, n, FRAME_SIZE)[2].is_file()]
     if missing:
-        from affnav_sb3.collect import render_frames
+        from affnav_sb3.dataset.frames import render_frames
 
         log.info("rendering the frame cache of %d scenes first", len(missing))
         render_frames(dataset, [FRAME_SIZE])
@@ -97,8 +97,8 @@ def main(argv: list[str] | None = None) -> None:
     _validate(args)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 
-    from affnav_sb3.benchmark import store
-    from affnav_sb3.benchmark.landscape_labels import INTERACTIONS, sample_landscape
+    from affnav_sb3.dataset import store
+    from affnav_sb3.dataset.landscape_labels import INTERACTIONS, sample_landscape
     from affnav_sb3.perception.landscape import save_landscape, train_landscape
 
     t0 = time.perf_counter()

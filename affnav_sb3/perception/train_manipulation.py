@@ -45,10 +45,10 @@ def frames_and_labels(
     :param labeller: ``(record, states, instance_maps) -> (n, C)`` labels; by default the
         manipulation labels of :func:`place_labels`.
     """
-    from affnav_sb3.benchmark.episodes import grid_for
-    from affnav_sb3.envs.affordance_nav import Dataset
-    from affnav_sb3.envs.frames import CacheBackend
-    from affnav_sb3.perception.detector import detector_for_scene
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.episodes import grid_for
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.dataset.frames import CacheBackend
     from affnav_sb3.world.scene import HORIZONS, ROTATIONS
 
     data = Dataset.load(dataset)
@@ -72,7 +72,7 @@ def frames_and_labels(
 
 def object_type_names(dataset: Path) -> list[str]:
     """The object types of a dataset's scenes, sorted: the generic encoder's outputs."""
-    from affnav_sb3.envs.affordance_nav import Dataset
+    from affnav_sb3.dataset.folder import Dataset
 
     data = Dataset.load(dataset)
     return sorted({o["type"] for r in data.scenes.values() for o in r["objects"]})

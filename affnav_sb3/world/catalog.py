@@ -9,11 +9,27 @@ from __future__ import annotations
 
 import difflib
 import json
+import re
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 
 TEMPERATURES = ("Cold", "RoomTemp", "Hot")
+
+
+# An acronym run before a capitalised word ("TVStand" -> "TV"), a capitalised or lower-case word,
+# a trailing acronym ("CD"), or digits.
+_WORD_RE = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+")
+
+
+def split_words(name: str) -> list[str]:
+    """Split a type name or phrase into lower-case words.
+
+    CamelCase, spaces, underscores and hyphens all separate words:
+    ``"StoveBurner"`` -> ``["stove", "burner"]``, ``"TVStand"`` -> ``["tv", "stand"]``,
+    ``"CD"`` -> ``["cd"]``, ``"heat bread"`` -> ``["heat", "bread"]``.
+    """
+    return [w.lower() for w in _WORD_RE.findall(name)]
 
 
 @dataclass(frozen=True)

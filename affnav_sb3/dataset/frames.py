@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from affnav_sb3.benchmark.episodes import grid_for
-from affnav_sb3.benchmark.store import (
+from affnav_sb3.dataset.episodes import grid_for
+from affnav_sb3.dataset.store import (
     DatasetError,
     cache_root,
     frame_paths,
@@ -64,7 +64,7 @@ class LiveBackend:
 
 class CacheBackend:
     """Every agent state of a scene pre-rendered into ``frames/<scene>_<size>.*.npy`` arrays (in
-    the dataset folder, or under ``$AFFNAV_CACHE``: :func:`~affnav_sb3.benchmark.store.cache_root`),
+    the dataset folder, or under ``$AFFNAV_CACHE``: :func:`~affnav_sb3.dataset.store.cache_root`),
     memory-mapped, and checked against a SHA-256 sidecar. Missing scenes are rendered lazily."""
 
     def __init__(self, dataset: Path, size: int, detector_for, show_progress: bool = True):
@@ -131,3 +131,19 @@ class CacheBackend:
 
 
 _VERIFIED: dict[str, tuple[np.ndarray, ...]] = {}
+
+
+def render_frames(root: Path, sizes: list[int]) -> None:
+    """Pre-render (or verify) the cache backend's frames of every scene of a dataset.
+
+    :param root: the dataset folder.
+    :param sizes: frame sides in pixels.
+    """
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.folder import Dataset
+
+    data = Dataset.load(root)
+    for size in sizes:
+        cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
+        for rec in tqdm(list(data.scenes.values()), desc=f"frames {size}px", unit="scene"):
+            cache._load(rec)

@@ -18,7 +18,7 @@ import itertools
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
-from affnav_sb3.benchmark.affordances import Affordance, candidate_affordances, goal_reached
+from affnav_sb3.dataset.affordances import Affordance, candidate_affordances, goal_reached
 from affnav_sb3.planning import Planner, PlanStep, ToolFacts, build_problem
 from affnav_sb3.world import interactions as act
 from affnav_sb3.world.grid import NavGrid

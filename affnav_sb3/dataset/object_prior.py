@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from affnav_sb3.benchmark.store import DatasetError, frame_paths, read_json, sha256_file
+from affnav_sb3.dataset.store import DatasetError, frame_paths, read_json, sha256_file
 
 __all__ = ["MIN_PIXELS", "MIN_SHARE", "MIN_VIEWS", "covisibility_counts", "object_prior"]
 

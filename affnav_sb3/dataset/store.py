@@ -27,7 +27,7 @@ FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 #: before a manifest exists. Not hashed: it says how the folder is built, not what it holds.
 BUILD_SETTINGS = "build.json"
 
-#: The files that ``envs.affordance_nav.Dataset`` reads besides ``scenes/<name>/scene.json``;
+#: The files that ``dataset.folder.Dataset`` reads besides ``scenes/<name>/scene.json``;
 #: the manifest must hash every one of them (and every listed scene).
 DATASET_FILES = ("affordances.json", "graph.json", "episodes/val.jsonl", "episodes/test.jsonl")
 
@@ -44,6 +44,12 @@ MANIFEST_SCHEMA: dict[str, type] = {
 }
 _SCENE_NAME = re.compile(r"[A-Za-z0-9_]+")  # FloorPlan1_0: never a path
 _SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+#: Where datasets are built by default: ``$AFFNAV_HOME``, else the user's cache.
+DEFAULT_ROOT = Path(os.environ.get("AFFNAV_HOME", Path.home() / ".cache" / "affnav_sb3"))
+#: The preset that the env and the main job use when no dataset is given.
+DEFAULT_PRESET = "small"
 
 
 class DatasetError(ValueError):

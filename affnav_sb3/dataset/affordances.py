@@ -11,7 +11,13 @@ from dataclasses import dataclass
 from functools import cache
 
 from affnav_sb3.planning import MANIPULATIONS, TargetFacts
-from affnav_sb3.world.catalog import get_type, pickupable_type_names, room_types, type_names
+from affnav_sb3.world.catalog import (
+    get_type,
+    pickupable_type_names,
+    room_types,
+    split_words,
+    type_names,
+)
 from affnav_sb3.world.scene import Scene
 
 # The target object must end up ... (checked on the simulator's object states).
@@ -40,12 +46,6 @@ ROOMS = {
 }
 
 
-def _split_words(name: str) -> list[str]:
-    from affnav_sb3.perception.embeddings import split_words
-
-    return split_words(name)
-
-
 @dataclass(frozen=True, order=True)
 class Affordance:
     manipulation: str
@@ -54,7 +54,7 @@ class Affordance:
     @property
     def phrase(self) -> str:
         """``"heat bread"``, ``"put butter knife"``."""
-        return " ".join([self.manipulation.lower(), *_split_words(self.target)])
+        return " ".join([self.manipulation.lower(), *split_words(self.target)])
 
     def __str__(self) -> str:
         return self.phrase

@@ -43,7 +43,7 @@ negative (its AP is undefined) until scenes with switched-on objects are labelle
 Reading the frame cache: this data layer must not import :mod:`affnav_sb3.envs`, so
 :func:`load_scene_frames` replicates only the cache's path naming
 (``DIR/frames/<scene>_<size>.{rgb,inst}.npy`` with a ``.sha256`` sidecar, written by
-``affnav_sb3.envs.frames.CacheBackend``) and memory-maps the files after checking their hashes.
+``affnav_sb3.dataset.frames.CacheBackend``) and memory-maps the files after checking their hashes.
 """
 
 from __future__ import annotations
@@ -59,8 +59,8 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from affnav_sb3.benchmark import store
-from affnav_sb3.benchmark.episodes import grid_for
+from affnav_sb3.dataset import store
+from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.world import interactions as act
 from affnav_sb3.world.catalog import get_type, pickupable_type_names
 from affnav_sb3.world.scene import HORIZONS, ROTATIONS, Scene
