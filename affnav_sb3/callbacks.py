@@ -12,7 +12,6 @@ through a temporary file, so a kill never leaves a truncated zip for ``--resume`
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, summarize
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
@@ -133,10 +133,9 @@ class AffNavEvalCallback(BaseCallback):
             save_atomic(model, self.run / "best_model.zip")
             print(f"new best val SR {sr:.3f} (SPL {spl_:.3f}) at step {step}")
         t, a, b = zip(*self.history)
-        tmp = self.run / ".evaluations.tmp.npz"
         per = {f"sr_{m.lower()}": np.array(v) for m, v in self.per_manipulation.items()}
-        np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b), **per)
-        os.replace(tmp, self.run / "evaluations.npz")
+        with atomic_path(self.run / "evaluations.npz", ".npz") as tmp:
+            np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b), **per)
         self.logger.dump(step)
         return s
 
@@ -198,6 +197,5 @@ class AtomicCheckpointCallback(BaseCallback):
 
 def save_atomic(model, path: Path) -> None:
     """``model.save(path)`` through a temporary file, so that ``path`` is whole or absent."""
-    tmp = path.with_name(f".tmp_{path.name}")
-    model.save(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path, ".zip") as tmp:
+        model.save(tmp)

@@ -32,6 +32,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
+from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.detections import detector_for_scene
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
@@ -153,9 +154,8 @@ class FeatureTable:
             rows[i : i + len(x)] = self.extractor.network_rows(self.network, x).numpy()
             bar.update(len(x))
         bar.close()
-        tmp = path.with_name(f".tmp.{path.name}")
-        np.save(tmp, rows)
-        os.replace(tmp, path)
+        with atomic_path(path, ".npy") as tmp:
+            np.save(tmp, rows)
         write_atomic(path.with_suffix(".sha256"), f"{self.key} {sha256_file(path)}\n")
         log.debug("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
 

@@ -6,10 +6,10 @@ them with :func:`goal_reached`.
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass
 from functools import cache
 
+from affnav_sb3.hints import did_you_mean
 from affnav_sb3.planning import MANIPULATIONS, TargetFacts
 from affnav_sb3.world.catalog import (
     get_type,
@@ -122,8 +122,7 @@ def parse_affordance(text: str, valid: list[Affordance] | None = None) -> Afford
     key = " ".join(text.lower().split())
     if key in by_phrase:
         return by_phrase[key]
-    close = difflib.get_close_matches(key, by_phrase, n=5, cutoff=0.6)
-    hint = f" Close matches: {', '.join(close)}." if close else ""
+    hint = did_you_mean(key, by_phrase, n=5)
     raise ValueError(
         f"Unknown affordance {text!r}.{hint} There are {len(pool)} valid "
         f"affordances, e.g. {', '.join(sorted(by_phrase)[:5])}."

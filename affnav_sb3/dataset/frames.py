@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.dataset.store import (
     DatasetError,
@@ -100,9 +101,8 @@ class CacheBackend:
         *paths, p_sha = self._paths(record["scene"])
         self.root.mkdir(parents=True, exist_ok=True)
         for path, arr in zip(paths, (rgb, inst, det)):
-            tmp = path.with_name(f".tmp.{path.name}")  # np.save keeps a .npy suffix
-            np.save(tmp, arr)
-            tmp.replace(path)
+            with atomic_path(path, ".npy") as tmp:
+                np.save(tmp, arr)
         write_atomic(p_sha, " ".join(sha256_file(p) for p in paths) + "\n")
 
     def _load(self, record: dict) -> tuple[np.ndarray, ...]:

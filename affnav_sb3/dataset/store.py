@@ -17,9 +17,10 @@ import json
 import os
 import re
 import shutil
-import tempfile
 import warnings
 from pathlib import Path
+
+from affnav_sb3.atomic import write_atomic
 
 FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 
@@ -115,16 +116,6 @@ def sha256_file(path: Path) -> str:
 def dumps(obj) -> str:
     """Canonical JSON, so that the same content gives the same bytes and hash."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
-
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_scene(root: Path, name: str, record: dict) -> None:

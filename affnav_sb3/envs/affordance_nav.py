@@ -36,6 +36,7 @@ from affnav_sb3.dataset.detections import DetectorNoise, GroundTruthDetector, de
 from affnav_sb3.dataset.episodes import grid_for, has_start, nearest_targets, sample_episode
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend, LiveBackend, View
+from affnav_sb3.hints import did_you_mean
 from affnav_sb3.metrics import spl
 from affnav_sb3.planning import MANIPULATIONS
 from affnav_sb3.world.grid import ACTIONS
@@ -308,10 +309,7 @@ class AffordanceNavEnv(gym.Env):
         return self._observe(), reward, terminated, truncated, info
 
     def _unknown_affordance(self, text: str):
-        import difflib
-
-        close = difflib.get_close_matches(text, self.data.affordances, n=5, cutoff=0.6)
-        hint = f" Close matches: {', '.join(close)}." if close else ""
+        hint = did_you_mean(text, self.data.affordances, n=5)
         raise ValueError(
             f"No {self.split} scene affords {text!r}.{hint} Valid affordances: "
             f"{', '.join(self.data.affordances[:8])}, ... "

@@ -25,13 +25,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from affnav_sb3.atomic import write_atomic
 
 if TYPE_CHECKING:  # for the annotation only: the graph needs no perception code to run
     from affnav_sb3.perception.embeddings import WordVectors
@@ -325,17 +326,7 @@ class OMGraph:
         """Write the graph as JSON atomically (temporary file in the same folder, then rename),
         so a reader never sees a half-written file."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(self.to_json())
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(path, self.to_json())
         return path
 
     @classmethod

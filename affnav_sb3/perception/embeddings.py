@@ -24,7 +24,6 @@ table's dimension (384) and, to be meaningful, from its model (all-MiniLM-L6-v2)
 
 from __future__ import annotations
 
-import difflib
 import gzip
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from affnav_sb3.hints import did_you_mean
 from affnav_sb3.world.catalog import split_words
 
 __all__ = [
@@ -76,7 +76,7 @@ SENTENCE_MODEL = "sentence-transformers/all-MiniLM-L6-v2"  # the shipped table's
 
 # Named by every unknown-word error: the ways to bring vectors for words the table lacks.
 _HOW_TO_ADD = (
-    "supply vectors for your words with load_word_vectors(GLOVE_TXT), "
+    "Supply vectors for your words with load_word_vectors(GLOVE_TXT), "
     "WordVectors.from_mapping({word: vector}), WordVectors.from_array(words, array) or "
     "WordVectors.from_sentence_transformer(words) (needs sentence-transformers), "
     "and .extended(...) to add them to this table"
@@ -287,11 +287,10 @@ class WordVectors:
         return np.zeros(self.dim, dtype=np.float32)
 
     def _unknown_message(self, words: list[str]) -> str:
-        close = difflib.get_close_matches(words[0], self._index, n=3)
-        hint = f" (close to {words[0]!r}: {', '.join(close)})" if close else ""
+        hint = did_you_mean(words[0], self._index)
         listed = ", ".join(repr(w) for w in words)
         return (
-            f"no word vector for {listed} in {self.meta.get('source')} ({len(self)} words){hint}; "
+            f"no word vector for {listed} in {self.meta.get('source')} ({len(self)} words).{hint} "
             + _HOW_TO_ADD
         )
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,6 +32,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from affnav_sb3.atomic import atomic_path
 from affnav_sb3.perception.resnet import ResNet18
 
 CHECKPOINT_FORMAT = "affnav_sb3.manipulation_classifier"
@@ -190,15 +190,8 @@ def save_atomic(payload: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     :param payload: plain data and tensors (loadable with ``weights_only=True``).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         th.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 import warnings
 from collections import Counter
@@ -32,6 +31,7 @@ from pyperplan.heuristics.relaxation import hAddHeuristic, hFFHeuristic
 from pyperplan.pddl.parser import Parser
 from pyperplan.search import astar_search, greedy_best_first_search
 
+from affnav_sb3.atomic import write_atomic
 from affnav_sb3.planning.problem import PlanningProblem, domain_text
 
 CACHE_VERSION = 1
@@ -189,24 +189,13 @@ class Planner:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the cache as JSON, atomically (temp file in the same folder + os.replace)."""
-        path = Path(path)
+        """Write the cache as JSON, atomically (:mod:`affnav_sb3.atomic`)."""
         entries = {
             k: {"steps": None if s is None else [[p.action, *p.args] for p in s], "reason": r}
             for k, (s, r) in sorted(self._cache.items())
         }
         doc = {"version": CACHE_VERSION, "fingerprint": self._fingerprint(), "entries": entries}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(doc, f, separators=(",", ":"))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
+        write_atomic(path, json.dumps(doc, separators=(",", ":")))
 
     def load(self, path: str | os.PathLike) -> int:
         """Merge a cache saved by ``save``; return how many entries were loaded.

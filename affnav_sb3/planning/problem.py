@@ -9,12 +9,13 @@ therefore give the same problem text and the same cache key.
 
 from __future__ import annotations
 
-import difflib
 import json
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
+
+from affnav_sb3.hints import did_you_mean
 
 MANIPULATIONS = ("Heat", "Cool", "Wash", "Put", "Store")  # order matters: used as indices
 TEMPERATURES = ("Cold", "RoomTemp", "Hot")
@@ -133,8 +134,7 @@ def check_manipulation(manipulation: str) -> None:
     """Raise ValueError naming the valid manipulations (and the closest one)."""
     if manipulation in MANIPULATIONS:
         return
-    close = difflib.get_close_matches(str(manipulation), MANIPULATIONS, n=1, cutoff=0.4)
-    hint = f" Did you mean {close[0]!r}?" if close else ""
+    hint = did_you_mean(manipulation, MANIPULATIONS, n=1, cutoff=0.4)
     raise ValueError(
         f"unknown manipulation {manipulation!r}; valid: {', '.join(MANIPULATIONS)}.{hint}"
     )

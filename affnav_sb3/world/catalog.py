@@ -7,12 +7,13 @@ ALFRED tabulated them (``data/ai2thor_rules.json``). This module only reads thos
 
 from __future__ import annotations
 
-import difflib
 import json
 import re
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
+
+from affnav_sb3.hints import did_you_mean
 
 TEMPERATURES = ("Cold", "RoomTemp", "Hot")
 
@@ -122,8 +123,7 @@ def get_type(name: str) -> ObjectType:
     """
     types = _catalog()
     if name not in types:
-        close = difflib.get_close_matches(name, types, n=5, cutoff=0.5)
-        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        hint = did_you_mean(name, types, n=5, cutoff=0.5)
         raise ValueError(f"Unknown object type {name!r}.{hint} Valid types: {', '.join(types)}")
     return types[name]
 

@@ -8,12 +8,12 @@ identical in any process on any machine.
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
 
+from affnav_sb3.hints import did_you_mean
 from affnav_sb3.world.catalog import get_type
 
 GENERATOR_VERSION = 2  # 2: no PaperTowelRoll in Cabinets (extra_accepts with sources)
@@ -97,11 +97,9 @@ def parse_name(name: str) -> tuple[int, str, str]:
     """
     valid = floorplan_names()
     if name not in valid:
-        close = difflib.get_close_matches(name, valid, n=3)
         raise ValueError(
-            f"Unknown floorplan {name!r}{' (close: ' + ', '.join(close) + ')' if close else ''}. "
-            "Valid: FloorPlan1-30 (Kitchen), 201-230 (LivingRoom), 301-330 (Bedroom), "
-            "401-430 (Bathroom)."
+            f"Unknown floorplan {name!r}.{did_you_mean(name, valid)} Valid: FloorPlan1-30 "
+            "(Kitchen), 201-230 (LivingRoom), 301-330 (Bedroom), 401-430 (Bathroom)."
         )
     number = int(name[len("FloorPlan") :])
     room_type = {0: "Kitchen", 2: "LivingRoom", 3: "Bedroom", 4: "Bathroom"}[number // 100]
