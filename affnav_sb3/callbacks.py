@@ -12,6 +12,7 @@ through a temporary file, so a kill never leaves a truncated zip for ``--resume`
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,6 +25,8 @@ from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, summarize
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
+
+log = logging.getLogger(__name__)
 
 
 class AffNavEvalCallback(BaseCallback):
@@ -131,7 +134,7 @@ class AffNavEvalCallback(BaseCallback):
         if sr > self.best_sr:
             self.best_sr, self.best_spl, self.best_step = sr, spl_, step
             save_atomic(model, self.run / "best_model.zip")
-            print(f"new best val SR {sr:.3f} (SPL {spl_:.3f}) at step {step}")
+            log.info("new best val SR %.3f (SPL %.3f) at step %d", sr, spl_, step)
         t, a, b = zip(*self.history)
         per = {f"sr_{m.lower()}": np.array(v) for m, v in self.per_manipulation.items()}
         with atomic_path(self.run / "evaluations.npz", ".npz") as tmp:

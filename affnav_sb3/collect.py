@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import time
@@ -34,6 +35,7 @@ PRESETS = {
     "small": {"floorplans": {"train": 3, "val": 1, "test": 1}, "variants": 2, "episodes": 1000},
     "full": {"floorplans": {"train": 20, "val": 5, "test": 5}, "variants": 5, "episodes": 1000},
 }
+log = logging.getLogger(__name__)
 DEFAULT_ROOT = store.DEFAULT_ROOT
 
 
@@ -42,7 +44,9 @@ def default_dataset() -> Path:
     (the main job's first run builds it; the env itself only reads datasets)."""
     root = DEFAULT_ROOT / store.DEFAULT_PRESET
     if not (root / "manifest.json").is_file():
-        print(f"affnav_sb3: building the default 'small' dataset in {root} (a few minutes, once)")
+        log.info(
+            "affnav_sb3: building the default 'small' dataset in %s (a few minutes, once)", root
+        )
         collect(store.DEFAULT_PRESET, root, workers=2, resume=True)
     return root
 

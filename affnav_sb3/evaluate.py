@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -186,6 +187,7 @@ def main(argv: list[str] | None = None) -> None:
         help="greedy actions for a model (default: sampled, seeded)",
     )
     args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.split not in ("val", "test"):
         sys.exit(f"error: unknown split {args.split!r}; valid: val, test")
     if args.video < 0 or (args.episodes is not None and args.episodes < 1):

@@ -23,6 +23,8 @@ from affnav_sb3.callbacks import save_atomic as _save_atomic
 from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.models import ALGOS, UsageError, algo_class, load_model
 
+log = logging.getLogger(__name__)
+
 __all__ = ["ALGOS", "UsageError", "build_parser", "load_model", "main", "train"]
 
 POLICIES = {
@@ -161,7 +163,7 @@ def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True
         with open(path.with_suffix(".lock"), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             if not path.is_file():
-                print(f"training the {which} once for {dataset} -> {path}")
+                log.info("training the %s once for %s -> %s", which, dataset, path)
                 if which == "landscape":
                     from affnav_sb3.perception import train_landscape
 
@@ -563,7 +565,7 @@ def train(args: argparse.Namespace) -> dict:
     if ckpt is not None:
         model = algo_cls.load(ckpt, env=env, device=args.device, tensorboard_log=tb)
         check_dataset(model, dataset, env.observation_space)
-        print(f"resuming {run} from {ckpt.name} at step {model.num_timesteps}")
+        log.info("resuming %s from %s at step %d", run, ckpt.name, model.num_timesteps)
     else:
         model = algo_cls(
             policy,
