@@ -12,7 +12,7 @@ through a temporary file, so a kill never leaves a truncated zip for ``--resume`
 
 from __future__ import annotations
 
-import os
+import logging
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,9 +21,12 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from affnav_sb3.benchmark.episodes import stratified_subset
+from affnav_sb3.atomic import atomic_path
+from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, summarize
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
+
+log = logging.getLogger(__name__)
 
 
 class AffNavEvalCallback(BaseCallback):
@@ -32,7 +35,7 @@ class AffNavEvalCallback(BaseCallback):
     keep ``best_model.zip`` and append to ``evaluations.npz``. Also logs rollout SR/SPL and
     env-steps/s.
 
-    The subset is :func:`~affnav_sb3.benchmark.episodes.stratified_subset`: every manipulation
+    The subset is :func:`~affnav_sb3.dataset.episodes.stratified_subset`: every manipulation
     in proportion and every val scene present, so the best model is not picked on one kitchen.
 
     :param eval_envs: val envs stepped together (one batched forward per step).
@@ -131,12 +134,11 @@ class AffNavEvalCallback(BaseCallback):
         if sr > self.best_sr:
             self.best_sr, self.best_spl, self.best_step = sr, spl_, step
             save_atomic(model, self.run / "best_model.zip")
-            print(f"new best val SR {sr:.3f} (SPL {spl_:.3f}) at step {step}")
+            log.info("new best val SR %.3f (SPL %.3f) at step %d", sr, spl_, step)
         t, a, b = zip(*self.history)
-        tmp = self.run / ".evaluations.tmp.npz"
         per = {f"sr_{m.lower()}": np.array(v) for m, v in self.per_manipulation.items()}
-        np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b), **per)
-        os.replace(tmp, self.run / "evaluations.npz")
+        with atomic_path(self.run / "evaluations.npz", ".npz") as tmp:
+            np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b), **per)
         self.logger.dump(step)
         return s
 
@@ -198,6 +200,5 @@ class AtomicCheckpointCallback(BaseCallback):
 
 def save_atomic(model, path: Path) -> None:
     """``model.save(path)`` through a temporary file, so that ``path`` is whole or absent."""
-    tmp = path.with_name(f".tmp_{path.name}")
-    model.save(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path, ".zip") as tmp:
+        model.save(tmp)

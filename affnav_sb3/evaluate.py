@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from tqdm import tqdm
 
 import affnav_sb3  # noqa: F401  (registers the envs)
 from affnav_sb3.agents import AGENTS, make_agent
-from affnav_sb3.benchmark.store import DatasetError, write_atomic
+from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.metrics import format_tables, record_from_info, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS, model_predictor, run_fixed_episodes
@@ -116,6 +117,10 @@ def evaluate(
     """
     if n_envs < 1:
         raise UsageError(f"n_envs must be >= 1, got {n_envs}")
+    if dataset is None:
+        from affnav_sb3.collect import default_dataset
+
+        dataset = default_dataset()
 
     def make() -> gym.Env:
         return gym.make(
@@ -182,6 +187,7 @@ def main(argv: list[str] | None = None) -> None:
         help="greedy actions for a model (default: sampled, seeded)",
     )
     args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.split not in ("val", "test"):
         sys.exit(f"error: unknown split {args.split!r}; valid: val, test")
     if args.video < 0 or (args.episodes is not None and args.episodes < 1):

@@ -19,9 +19,11 @@ from pathlib import Path
 
 import yaml
 
-from affnav_sb3.benchmark.store import DatasetError, write_atomic
 from affnav_sb3.callbacks import save_atomic as _save_atomic
+from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.models import ALGOS, UsageError, algo_class, load_model
+
+log = logging.getLogger(__name__)
 
 __all__ = ["ALGOS", "UsageError", "build_parser", "load_model", "main", "train"]
 
@@ -161,7 +163,7 @@ def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True
         with open(path.with_suffix(".lock"), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             if not path.is_file():
-                print(f"training the {which} once for {dataset} -> {path}")
+                log.info("training the %s once for %s -> %s", which, dataset, path)
                 if which == "landscape":
                     from affnav_sb3.perception import train_landscape
 
@@ -252,7 +254,7 @@ def _objnav_kwargs(dataset: Path, graph, encoder: str | None, word_vectors: Path
     co-visibility prior of the training scenes (the frame caches are rendered first)."""
     import hashlib
 
-    from affnav_sb3.benchmark.object_prior import MIN_SHARE, MIN_VIEWS, object_prior
+    from affnav_sb3.dataset.object_prior import MIN_SHARE, MIN_VIEWS, object_prior
     from affnav_sb3.extractors.objnav import objnav_policy_kwargs
     from affnav_sb3.perception.embeddings import load_word_vectors
     from affnav_sb3.perception.train_manipulation import object_type_names
@@ -277,9 +279,9 @@ def _objnav_kwargs(dataset: Path, graph, encoder: str | None, word_vectors: Path
 
 
 def _render_train_frames(dataset: Path) -> None:
-    from affnav_sb3.envs.affordance_nav import Dataset
-    from affnav_sb3.envs.frames import CacheBackend
-    from affnav_sb3.perception.detector import detector_for_scene
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.dataset.frames import CacheBackend
 
     data = Dataset.load(dataset)
     cache = CacheBackend(Path(dataset), 64, lambda rec: detector_for_scene(rec, data.tools))
@@ -489,7 +491,7 @@ def train(args: argparse.Namespace) -> dict:
 
     import affnav_sb3
     from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
-    from affnav_sb3.envs.affordance_nav import default_dataset
+    from affnav_sb3.collect import default_dataset
     from affnav_sb3.models import check_dataset, dataset_identity, stamp
     from affnav_sb3.policy_kwargs import parse_policy_kwargs
     from affnav_sb3.rollout import EVAL_ENVS
@@ -563,7 +565,7 @@ def train(args: argparse.Namespace) -> dict:
     if ckpt is not None:
         model = algo_cls.load(ckpt, env=env, device=args.device, tensorboard_log=tb)
         check_dataset(model, dataset, env.observation_space)
-        print(f"resuming {run} from {ckpt.name} at step {model.num_timesteps}")
+        log.info("resuming %s from %s at step %d", run, ckpt.name, model.num_timesteps)
     else:
         model = algo_cls(
             policy,

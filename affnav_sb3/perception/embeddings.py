@@ -24,9 +24,7 @@ table's dimension (384) and, to be meaningful, from its model (all-MiniLM-L6-v2)
 
 from __future__ import annotations
 
-import difflib
 import gzip
-import re
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from functools import lru_cache
@@ -34,6 +32,9 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from affnav_sb3.hints import did_you_mean
+from affnav_sb3.world.catalog import split_words
 
 __all__ = [
     "EXTRA_WORDS",
@@ -75,25 +76,11 @@ SENTENCE_MODEL = "sentence-transformers/all-MiniLM-L6-v2"  # the shipped table's
 
 # Named by every unknown-word error: the ways to bring vectors for words the table lacks.
 _HOW_TO_ADD = (
-    "supply vectors for your words with load_word_vectors(GLOVE_TXT), "
+    "Supply vectors for your words with load_word_vectors(GLOVE_TXT), "
     "WordVectors.from_mapping({word: vector}), WordVectors.from_array(words, array) or "
     "WordVectors.from_sentence_transformer(words) (needs sentence-transformers), "
     "and .extended(...) to add them to this table"
 )
-
-# An acronym run before a capitalised word ("TVStand" -> "TV"), a capitalised or lower-case word,
-# a trailing acronym ("CD"), or digits.
-_WORD_RE = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+")
-
-
-def split_words(name: str) -> list[str]:
-    """Split a type name or phrase into lower-case words.
-
-    CamelCase, spaces, underscores and hyphens all separate words:
-    ``"StoveBurner"`` -> ``["stove", "burner"]``, ``"TVStand"`` -> ``["tv", "stand"]``,
-    ``"CD"`` -> ``["cd"]``, ``"heat bread"`` -> ``["heat", "bread"]``.
-    """
-    return [w.lower() for w in _WORD_RE.findall(name)]
 
 
 def required_vocabulary(type_names: Iterable[str] | None = None) -> list[str]:
@@ -300,11 +287,10 @@ class WordVectors:
         return np.zeros(self.dim, dtype=np.float32)
 
     def _unknown_message(self, words: list[str]) -> str:
-        close = difflib.get_close_matches(words[0], self._index, n=3)
-        hint = f" (close to {words[0]!r}: {', '.join(close)})" if close else ""
+        hint = did_you_mean(words[0], self._index)
         listed = ", ".join(repr(w) for w in words)
         return (
-            f"no word vector for {listed} in {self.meta.get('source')} ({len(self)} words){hint}; "
+            f"no word vector for {listed} in {self.meta.get('source')} ({len(self)} words).{hint} "
             + _HOW_TO_ADD
         )
 

@@ -17,9 +17,10 @@ import json
 import os
 import re
 import shutil
-import tempfile
 import warnings
 from pathlib import Path
+
+from affnav_sb3.atomic import write_atomic
 
 FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 
@@ -27,7 +28,7 @@ FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 #: before a manifest exists. Not hashed: it says how the folder is built, not what it holds.
 BUILD_SETTINGS = "build.json"
 
-#: The files that ``envs.affordance_nav.Dataset`` reads besides ``scenes/<name>/scene.json``;
+#: The files that ``dataset.folder.Dataset`` reads besides ``scenes/<name>/scene.json``;
 #: the manifest must hash every one of them (and every listed scene).
 DATASET_FILES = ("affordances.json", "graph.json", "episodes/val.jsonl", "episodes/test.jsonl")
 
@@ -44,6 +45,12 @@ MANIFEST_SCHEMA: dict[str, type] = {
 }
 _SCENE_NAME = re.compile(r"[A-Za-z0-9_]+")  # FloorPlan1_0: never a path
 _SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+#: Where datasets are built by default: ``$AFFNAV_HOME``, else the user's cache.
+DEFAULT_ROOT = Path(os.environ.get("AFFNAV_HOME", Path.home() / ".cache" / "affnav_sb3"))
+#: The preset that the env and the main job use when no dataset is given.
+DEFAULT_PRESET = "small"
 
 
 class DatasetError(ValueError):
@@ -109,16 +116,6 @@ def sha256_file(path: Path) -> str:
 def dumps(obj) -> str:
     """Canonical JSON, so that the same content gives the same bytes and hash."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
-
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_scene(root: Path, name: str, record: dict) -> None:
