@@ -88,7 +88,7 @@ def test_resume_after_kill(tiny_dataset, tmp_path):
     assert steps and steps[-1] < 1200
     out = _train(args + ["--resume"], timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert f"from model_{steps[-1]}_steps.zip" in out.stdout
+    assert f"from model_{steps[-1]}_steps.zip" in out.stderr  # logged, not printed
     assert not list(tmp_path.glob("a2c/AffNav-AffordanceNav-v0_2"))  # same run continued
     from stable_baselines3 import A2C
 

@@ -27,7 +27,7 @@ extractor_config:
     use_graph: true
     word_vectors: shipped MiniLM table
 features: table
-git_commit: 5c89fbc29caa54ccfb692e7e1638064a305ead10
+git_commit: 3aca6d3f4939e432d5cd440e9cfd485f5954ee3b
 graph_sha256: edc9d9da593f05492780ba309b089b51f2c246bcfef0f1fd4c995b98f80b56e8
 hyperparams:
   ent_coef: 0.01
