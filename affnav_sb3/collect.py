@@ -173,12 +173,12 @@ def mine_scene(task: tuple[str, int, str]) -> dict:
     global _PLANNER
     from affnav_sb3.dataset.mining import SceneMiner
     from affnav_sb3.planning import Planner
-    from affnav_sb3.world.scene import Scene
+    from affnav_sb3.world.build import build_scene
 
     floorplan, variant, split = task
     if _PLANNER is None:
         _PLANNER = Planner()
-    scene = Scene(floorplan, variant)
+    scene = build_scene(floorplan, variant)
     miner = SceneMiner(scene, _PLANNER)
     targets = miner.mine()
     relation = miner.probe_interactions(sorted({a.target for a in miner.affordances}))

@@ -61,11 +61,11 @@ def bench_preset(preset: str, workers: int, seed: int) -> None:
 def bench_planner(floorplan: str, variant: int) -> None:
     from affnav_sb3.dataset.mining import SceneMiner
     from affnav_sb3.planning import Planner
-    from affnav_sb3.world.scene import Scene
+    from affnav_sb3.world.build import build_scene
 
     planner = Planner()
     t0 = time.perf_counter()
-    scene = Scene(floorplan, variant)
+    scene = build_scene(floorplan, variant)
     miner = SceneMiner(scene, planner)
     targets = miner.mine()
     wall = time.perf_counter() - t0

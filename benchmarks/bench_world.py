@@ -8,8 +8,8 @@ It prints, each against its target with PASS/FAIL:
    TinyRenderer) at 128x128 and at 64x64, over ``--states`` random reachable agent states (random
    position, rotation and horizon) spread over a kitchen, a living room, a bedroom and a bathroom
    (variant 0). Targets: 128 px <= 5 ms, 64 px <= 2 ms.
-2. median s of ``Scene(floorplan, 0)`` over ``--build-floorplans`` floorplans spread over the room
-   types, floorplan generation included (its cache is cleared first). Target <= 1 s.
+2. median s of ``build_scene(floorplan, 0)`` over ``--build-floorplans`` floorplans spread over
+   the room types, floorplan generation included (its cache is cleared first). Target <= 1 s.
 3. median s of ``NavGrid(make_floorplan(name))`` plus one ``distances_to`` of five random
    positions, for the floorplan with the largest width x depth among ``floorplan_names()``
    (generation included). Target <= 2 s.
@@ -25,9 +25,10 @@ import time
 
 import numpy as np
 
+from affnav_sb3.world.build import build_scene
 from affnav_sb3.world.floorplans import floorplan_names, make_floorplan
 from affnav_sb3.world.grid import NavGrid
-from affnav_sb3.world.scene import HORIZONS, ROTATIONS, AgentState, Scene
+from affnav_sb3.world.scene import HORIZONS, ROTATIONS, AgentState
 
 RENDER_FLOORPLANS = ("FloorPlan1", "FloorPlan201", "FloorPlan301", "FloorPlan401")
 TARGETS = {"render128": 5.0, "render64": 2.0, "build": 1.0, "grid": 2.0}
@@ -43,7 +44,7 @@ def verdict(value: float, target: float) -> str:
 
 def bench_render(n_states: int, sizes: tuple[int, ...], rng: random.Random) -> dict[int, list]:
     """``(floorplan index, ms)`` per render, per size, over ``n_states`` states per size."""
-    scenes = [Scene(fp, 0) for fp in RENDER_FLOORPLANS]
+    scenes = [build_scene(fp, 0) for fp in RENDER_FLOORPLANS]
     grids = [NavGrid(s.floorplan) for s in scenes]
     per_scene = [n_states // len(scenes) + (k < n_states % len(scenes)) for k in range(len(scenes))]
     states = []
@@ -71,7 +72,7 @@ def bench_render(n_states: int, sizes: tuple[int, ...], rng: random.Random) -> d
 
 
 def bench_build(n: int) -> list[float]:
-    """Seconds per cold ``Scene(floorplan, 0)`` over ``n`` floorplans, round-robin by room."""
+    """Seconds per cold ``build_scene(floorplan, 0)`` over ``n`` floorplans, round-robin by room."""
     rooms = ("Kitchen", "LivingRoom", "Bedroom", "Bathroom")
     names_by_room = [floorplan_names(r) for r in rooms]
     names = [names_by_room[k % 4][k // 4] for k in range(n)]
@@ -79,7 +80,7 @@ def bench_build(n: int) -> list[float]:
     for name in names:
         make_floorplan.cache_clear()
         t0 = time.perf_counter()
-        scene = Scene(name, 0)
+        scene = build_scene(name, 0)
         times.append(time.perf_counter() - t0)
         scene.close()
     return times
@@ -136,7 +137,7 @@ def main() -> None:
     times = bench_build(args.build_floorplans)
     med = statistics.median(times)
     print(
-        f"build Scene(fp, 0), {len(times)} floorplans: median {med:.3f} s, "
+        f"build build_scene(fp, 0), {len(times)} floorplans: median {med:.3f} s, "
         f"p90 {pct(times, 90):.3f} s, max {max(times):.3f} s  "
         f"target <= {TARGETS['build']:g} s  {verdict(med, TARGETS['build'])}"
     )

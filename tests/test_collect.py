@@ -14,8 +14,8 @@ from affnav_sb3.dataset import store
 from affnav_sb3.dataset.affordances import Affordance, candidate_affordances, parse_affordance
 from affnav_sb3.dataset.mining import SceneMiner
 from affnav_sb3.planning import Planner
+from affnav_sb3.world.build import build_scene
 from affnav_sb3.world.floorplans import floorplan_names
-from affnav_sb3.world.scene import Scene
 
 
 def _records(root):
@@ -100,7 +100,7 @@ def test_mined_places_reexecute(tiny_dataset):
     rng = np.random.default_rng(0)
     planner = Planner()
     for rec in _records(tiny_dataset)[::3]:
-        scene = Scene(rec["floorplan"], rec["variant"])
+        scene = build_scene(rec["floorplan"], rec["variant"])
         miner = SceneMiner(scene, planner)
         miner.visible = [scene.visible_objects(x, z, static=True) for x, z in rec["positions"]]
         by_phrase = {a.phrase: a for a in miner.affordances}
@@ -151,7 +151,7 @@ def test_stove_without_pan_does_not_afford_heat_bread():
     """Places that see a StoveBurner but no Pan, Pot, Toaster or Microwave are never targets."""
     found = 0
     for name in floorplan_names("Kitchen"):
-        scene = Scene(name, 0)
+        scene = build_scene(name, 0)
         miner = SceneMiner(scene, Planner(), affordances=[Affordance("Heat", "Bread")])
         targets = miner.mine().get(Affordance("Heat", "Bread"), [])
         for k, seen in enumerate(miner.visible):

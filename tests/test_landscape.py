@@ -17,7 +17,7 @@ import torch as th
 from affnav_sb3.dataset import landscape_labels as L
 from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.perception import landscape as LS
-from affnav_sb3.world.scene import Scene
+from affnav_sb3.world.build import build_scene
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +78,7 @@ def test_labels_deterministic_and_consistent(tiny_dataset, records, kitchen_set)
     assert np.array_equal(again.states, kitchen_set.states)
 
     rec = records[0]
-    scene = Scene(rec["floorplan"], rec["variant"])
+    scene = build_scene(rec["floorplan"], rec["variant"])
     grid = grid_for(rec["floorplan"])
     ch = {n: k for k, n in enumerate(L.INTERACTIONS)}
     took = 0
@@ -112,7 +112,7 @@ def test_labels_deterministic_and_consistent(tiny_dataset, records, kitchen_set)
 
 def test_fridge_in_reach_is_labelled_open_or_close(records) -> None:
     rec = records[0]
-    scene = Scene(rec["floorplan"], rec["variant"])
+    scene = build_scene(rec["floorplan"], rec["variant"])
     grid = grid_for(rec["floorplan"])
     fridge = next(o.id for o in scene.objects if o.type == "Fridge")
     prober = L.InteractionProber(scene, rec["visible"], np.asarray(rec["positions"]))
@@ -138,7 +138,7 @@ def test_fridge_in_reach_is_labelled_open_or_close(records) -> None:
 def test_probing_leaves_world_unchanged_and_is_order_free(records) -> None:
     rec = records[0]
     grid = grid_for(rec["floorplan"])
-    scene = Scene(rec["floorplan"], rec["variant"])
+    scene = build_scene(rec["floorplan"], rec["variant"])
     # The prober seeds O(p) from the record: it must be what the scene itself computes.
     for k in range(0, grid.n_positions, max(grid.n_positions // 5, 1)):
         x, z = grid.positions[k]
@@ -163,7 +163,7 @@ def test_probing_leaves_world_unchanged_and_is_order_free(records) -> None:
         assert np.array_equal(scene.render(v, 64).rgb, rgb)
     scene.close()
 
-    fresh = Scene(rec["floorplan"], rec["variant"])
+    fresh = build_scene(rec["floorplan"], rec["variant"])
     other = L.InteractionProber(fresh)  # no seeded O(p), reversed order
     for k in reversed(list(positions)):
         here = tuple(float(v) for v in grid.positions[k])

@@ -11,6 +11,7 @@ import pybullet as pb
 import pytest
 
 from affnav_sb3.world import interactions as act
+from affnav_sb3.world.build import build_scene
 from affnav_sb3.world.catalog import get_type, pickupable_type_names, tool_type_names, type_names
 from affnav_sb3.world.floorplans import floorplan_names, make_floorplan
 from affnav_sb3.world.grid import NavGrid
@@ -72,8 +73,9 @@ def test_unknown_floorplan():
 
 _HASH_SNIPPET = """
 import hashlib, numpy as np
-from affnav_sb3.world.scene import Scene, AgentState
-s = Scene("FloorPlan{n}", 3)
+from affnav_sb3.world.build import build_scene
+from affnav_sb3.world.scene import AgentState
+s = build_scene("FloorPlan{n}", 3)
 h = hashlib.sha256()
 for o in s.objects:
     h.update(repr((o.type, [round(v, 6) for v in o.position], o.parent, o.state)).encode())
@@ -97,7 +99,7 @@ def test_same_world_in_two_processes(number):
 
 def test_variant_places_10_to_30_objects_on_compatible_receptacles():
     for variant in range(3):
-        s = Scene("FloorPlan301", variant)
+        s = build_scene("FloorPlan301", variant)
         small = [o for o in s.objects if not o.fixed and o.position[2] > -1]
         assert 10 <= len(small) <= 30
         for o in small:
@@ -110,7 +112,7 @@ def test_variant_places_10_to_30_objects_on_compatible_receptacles():
 
 
 def test_render_shapes_and_segmentation():
-    s = Scene("FloorPlan1", 0)
+    s = build_scene("FloorPlan1", 0)
     f = s.render(AgentState(2.0, 2.0, 0, 30), 96, depth=True)
     assert f.rgb.shape == (96, 96, 3) and f.rgb.dtype == np.uint8
     assert f.instance.shape == (96, 96) and f.depth.shape == (96, 96)
@@ -120,7 +122,7 @@ def test_render_shapes_and_segmentation():
 
 @pytest.fixture(scope="module")
 def grid_scene():
-    s = Scene("FloorPlan205", None)
+    s = build_scene("FloorPlan205", None)
     return s, NavGrid(s.floorplan)
 
 
@@ -164,7 +166,7 @@ def test_move_ahead_into_obstacle_stays_and_bfs_is_shortest(grid_scene):
 def _kitchen_with(*types: str) -> Scene:
     for n in floorplan_names("Kitchen"):
         if set(types) <= {p.type for p in make_floorplan(n).placements}:
-            return Scene(n, None)
+            return build_scene(n, None)
     raise AssertionError(f"no kitchen has {types}")
 
 
@@ -226,7 +228,7 @@ def test_stove_heats_through_a_vessel_only():
     assert act.toggle_on(s, burner, here)
     assert s.objects[egg].state.temperature == "Hot"
     s = next(
-        Scene(n, None)
+        build_scene(n, None)
         for n in floorplan_names("Kitchen")
         if sum(p.type == "StoveBurner" for p in make_floorplan(n).placements)
         > sum(p.type in ("Pan", "Pot") for p in make_floorplan(n).placements)
@@ -285,7 +287,7 @@ def test_failure_reasons_for_pickup_reach_and_slice():
 
 
 def test_snapshot_restore_is_exact():
-    s = Scene("FloorPlan1", 1)
+    s = build_scene("FloorPlan1", 1)
     snap = s.snapshot()
     frame = s.render(AgentState(2.0, 2.0, 0, 30), 64).rgb
     f = _first(s, "Fridge")
@@ -299,6 +301,6 @@ def test_snapshot_restore_is_exact():
 
 
 def test_frame_hash_stable_within_process():
-    a = Scene("FloorPlan210", 2).render(AgentState(1.5, 1.5, 180, 0), 32).rgb
-    b = Scene("FloorPlan210", 2).render(AgentState(1.5, 1.5, 180, 0), 32).rgb
+    a = build_scene("FloorPlan210", 2).render(AgentState(1.5, 1.5, 180, 0), 32).rgb
+    b = build_scene("FloorPlan210", 2).render(AgentState(1.5, 1.5, 180, 0), 32).rgb
     assert hashlib.sha256(a).hexdigest() == hashlib.sha256(b).hexdigest()

@@ -39,13 +39,13 @@ class LiveBackend:
         self._scenes: dict[str, object] = {}
 
     def scene(self, record: dict):
-        from affnav_sb3.world.scene import Scene
+        from affnav_sb3.world.build import build_scene
 
         name = record["scene"]
         if name not in self._scenes:
             if len(self._scenes) >= self.max_open:
                 self._scenes.pop(next(iter(self._scenes))).close()
-            self._scenes[name] = Scene(record["floorplan"], record["variant"])
+            self._scenes[name] = build_scene(record["floorplan"], record["variant"])
         return self._scenes[name]
 
     def view(self, record: dict, state: int) -> View:

@@ -62,6 +62,7 @@ import pybullet as pb
 from affnav_sb3.dataset import store
 from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.world import interactions as act
+from affnav_sb3.world.build import build_scene
 from affnav_sb3.world.catalog import get_type, pickupable_type_names
 from affnav_sb3.world.scene import HORIZONS, ROTATIONS, Scene
 
@@ -128,7 +129,7 @@ def world_digest(scene: Scene, n_objects: int | None = None) -> str:
 class InteractionProber:
     """Probes the 7 interactions of objects from agent positions, leaving the scene as it was.
 
-    :param scene: a freshly built ``Scene(floorplan, variant)`` (its current state is the one
+    :param scene: a freshly built ``build_scene(floorplan, variant)`` (its current state is the one
         probed and restored after every probe).
     :param visible: optional O(p) of the scene's grid positions, as mined (``scene.json``'s
         ``visible``, parallel to ``positions``). Mining computed exactly
@@ -364,7 +365,7 @@ def label_scene(
     if source == "cache":
         rgb, inst = load_scene_frames(dataset, record["scene"], size)
         frames, insts = np.asarray(rgb[states]), np.asarray(inst[states])
-    scene = Scene(record["floorplan"], record["variant"])
+    scene = build_scene(record["floorplan"], record["variant"])
     try:
         if source == "live":
             views = [scene.render(grid.agent_state(int(s)), size) for s in states]

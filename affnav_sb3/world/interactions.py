@@ -287,7 +287,7 @@ def give(scene: Scene, type_name: str, **state) -> int:
     )
     if spare is None:
         spare = scene.add_object(type_name, (0.0, 0.0, -20.0), 0)
-        scene._refresh_lut()
+        scene.refresh_segmentation()
     spare.state = ObjectState(**state)
     scene.refresh_look(spare.id)
     scene.held = spare.id

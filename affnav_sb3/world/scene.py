@@ -98,16 +98,16 @@ def _quat(facing: int) -> list[float]:
 
 
 class Scene:
-    """One ``(floorplan, variant)`` world in its own pybullet DIRECT client.
+    """One floorplan's bodies in its own pybullet DIRECT client: a container of objects and
+    their states, with rendering and visibility. Build a populated ``(floorplan, variant)``
+    world with :func:`affnav_sb3.world.build.build_scene`.
 
     :param floorplan: a floorplan name such as ``"FloorPlan1"``.
-    :param variant: the seed of the small objects' arrangement and states; ``None`` builds the
-        bare floorplan.
     """
 
-    def __init__(self, floorplan: str, variant: int | None = 0):
+    def __init__(self, floorplan: str):
         self.floorplan: Floorplan = make_floorplan(floorplan)
-        self.variant = variant
+        self.variant: int | None = None  # set by build_scene
         self.client = pb.connect(pb.DIRECT)
         self.objects: list[SceneObject] = []
         self.held: int | None = None  # the object in the agent's hand
@@ -122,14 +122,7 @@ class Scene:
             parent = None if p.parent is None else p.parent
             self.add_object(p.type, (p.x, p.y, p.z), p.facing, p.size, fixed=True, parent=parent)
         self._seg_lut = np.full(1, -1, dtype=np.int32)
-        if variant is not None:
-            from affnav_sb3.world.variants import populate
-
-            populate(self, variant)
-        self._refresh_lut()
-        from affnav_sb3.world.interactions import apply_effects
-
-        apply_effects(self)
+        self.refresh_segmentation()
         self._proj = pb.computeProjectionMatrixFOV(FIELD_OF_VIEW, 1.0, 0.05, 12.0)
 
     # ------------------------------------------------------------------ building
@@ -238,7 +231,8 @@ class Scene:
         self._uid_to_obj[body] = obj.id
         return obj
 
-    def _refresh_lut(self) -> None:
+    def refresh_segmentation(self) -> None:
+        """Map every body to its object again; call after adding objects."""
         top = max(self._uid_to_obj) + 1
         self._seg_lut = np.full(top + 1, -1, dtype=np.int32)
         for uid, oid in self._uid_to_obj.items():

@@ -16,6 +16,7 @@ import matplotlib.patches as mpatches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from affnav_sb3.world.build import build_scene  # noqa: E402
 from affnav_sb3.world.grid import NavGrid  # noqa: E402
 from affnav_sb3.world.scene import AgentState, Scene  # noqa: E402
 
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--resolution", type=int, default=128)
     args = ap.parse_args(argv)
     try:
-        scene = Scene(args.floorplan, args.variant)
+        scene = build_scene(args.floorplan, args.variant)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     grid = NavGrid(scene.floorplan)
