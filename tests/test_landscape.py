@@ -16,6 +16,7 @@ import torch as th
 
 from affnav_sb3.dataset import landscape_labels as L
 from affnav_sb3.dataset.episodes import grid_for
+from affnav_sb3.dataset.store import frame_paths
 from affnav_sb3.perception import landscape as LS
 from affnav_sb3.world.build import build_scene
 
@@ -37,7 +38,7 @@ def cached_val(tiny_dataset, records):
     from affnav_sb3.dataset.frames import CacheBackend
 
     rec = records[1]
-    if not L.frame_paths(tiny_dataset, rec["scene"])[2].is_file():
+    if not frame_paths(tiny_dataset, rec["scene"], L.FRAME_SIZE)[3].is_file():
         data = Dataset.load(tiny_dataset)
         CacheBackend(
             tiny_dataset, 64, lambda r: detector_for_scene(r, data.tools), show_progress=False

@@ -242,17 +242,6 @@ def label_frame(instance: np.ndarray, outcomes: dict[int, int]) -> tuple[np.ndar
 
 
 # -------------------------------------------------------------------------------- frame cache
-def frame_paths(dataset: Path, scene: str, size: int = FRAME_SIZE) -> tuple[Path, Path, Path]:
-    """``(rgb, instance, sha256 sidecar)`` paths of one scene's frame cache.
-
-    :param dataset: dataset folder.
-    :param scene: scene name such as ``"FloorPlan1_0"``.
-    :param size: image side.
-    """
-    rgb, inst, _, sidecar = store.frame_paths(dataset, scene, size)
-    return rgb, inst, sidecar
-
-
 def load_scene_frames(
     dataset: Path, scene: str, size: int = FRAME_SIZE, verify: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -262,7 +251,7 @@ def load_scene_frames(
     :param verify: check both files against the cache's SHA-256 sidecar first.
     :raises store.DatasetError: when the cache is missing or does not match its hashes.
     """
-    p_rgb, p_inst, p_sha = frame_paths(dataset, scene, size)
+    p_rgb, p_inst, _, p_sha = store.frame_paths(dataset, scene, size)
     if not p_sha.is_file():
         raise store.DatasetError(
             f"frame cache {p_rgb} is missing; render it with: python -m affnav_sb3.collect "

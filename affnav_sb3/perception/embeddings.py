@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from affnav_sb3.hints import did_you_mean
+from affnav_sb3.world import catalog
 from affnav_sb3.world.catalog import split_words
 
 __all__ = [
@@ -49,7 +50,8 @@ __all__ = [
 
 MANIPULATION_VERBS: tuple[str, ...] = ("heat", "cool", "wash", "put", "store")
 
-# Used when ``affnav_sb3.world.catalog.type_names()`` is not available; keep in step with it.
+# Merged with ``affnav_sb3.world.catalog.type_names()``, so that no word leaves the table when
+# the catalogue changes.
 FALLBACK_TYPE_NAMES: tuple[str, ...] = (
     "Apple", "AppleSliced", "Bread", "BreadSliced", "Egg", "Lettuce", "LettuceSliced", "Potato",
     "PotatoSliced", "Tomato", "TomatoSliced", "Bowl", "Cup", "Mug", "Plate", "Pan", "Pot",
@@ -98,16 +100,9 @@ def required_vocabulary(type_names: Iterable[str] | None = None) -> list[str]:
 
 
 def _catalog_type_names() -> tuple[str, ...]:
-    # The catalogue is written by another part of the package and may not exist yet; the table
-    # must still be buildable and testable without it. Its names are added to the fallback list
-    # so that the table never loses a word when the catalogue changes.
-    try:
-        from affnav_sb3.world import catalog
-
-        names = tuple(catalog.type_names())
-    except (ImportError, AttributeError):
-        names = ()
-    return tuple(dict.fromkeys(FALLBACK_TYPE_NAMES + names))
+    # The catalogue's names are added to the fallback list, so that the table never loses a
+    # word when the catalogue changes.
+    return tuple(dict.fromkeys(FALLBACK_TYPE_NAMES + tuple(catalog.type_names())))
 
 
 class UnknownWordError(KeyError):

@@ -72,11 +72,11 @@ def _validate(args: argparse.Namespace) -> None:
 
 def _ensure_frames(dataset: Path) -> None:
     from affnav_sb3.dataset import store
-    from affnav_sb3.dataset.landscape_labels import frame_paths
+    from affnav_sb3.dataset.store import frame_paths
 
     # The manifest was checked already by the caller; only its scene list is needed here.
     names = store.read_json(dataset, "manifest.json")["scenes"]
-    missing = [n for n in names if not frame_paths(dataset, n, FRAME_SIZE)[2].is_file()]
+    missing = [n for n in names if not frame_paths(dataset, n, FRAME_SIZE)[3].is_file()]
     if missing:
         from affnav_sb3.dataset.frames import render_frames
 
