@@ -18,6 +18,7 @@ from tqdm import tqdm
 import affnav_sb3  # noqa: F401  (registers the envs)
 from affnav_sb3.agents import AGENTS, make_agent
 from affnav_sb3.dataset.store import DatasetError, write_atomic
+from affnav_sb3.envs.affordance_nav import detector_kwargs
 from affnav_sb3.metrics import format_tables, record_from_info, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS, model_predictor, run_fixed_episodes
@@ -41,20 +42,33 @@ class ModelAgent:
     ):
         import torch as th
 
-        from affnav_sb3.models import check_dataset, load_model
+        from affnav_sb3.models import load_model
 
         self.model = load_model(path, device=device)
+        self.features = features
         if env is not None:
-            base = env.unwrapped
-            check_dataset(self.model, base.data.root, env.observation_space)
-            extractor = self.model.policy.features_extractor
-            if features and hasattr(extractor, "frozen_networks"):
-                from affnav_sb3.features import attach
-
-                attach(extractor, base.data.root, base.size)
+            self.bind(env)
         self.state = None
         self.deterministic = deterministic  # sampled by default, as SAVN's A3C evaluation
         th.manual_seed(seed)
+
+    @property
+    def detector(self) -> dict:
+        """The env kwargs of the detector the model was trained with (models saved before the
+        detector option read the ground truth)."""
+        return dict((getattr(self.model, "affnav", None) or {}).get("detector", {"detector": "gt"}))
+
+    def bind(self, env) -> None:
+        """Check ``env``'s dataset against the model and attach its offline frozen features."""
+        from affnav_sb3.models import check_dataset
+
+        base = env.unwrapped
+        check_dataset(self.model, base.data.root, env.observation_space)
+        extractor = self.model.policy.features_extractor
+        if self.features and hasattr(extractor, "frozen_networks"):
+            from affnav_sb3.features import attach
+
+            attach(extractor, base.data.root, base.size)
 
     def act(self, obs, env) -> int:
         action, self.state = self.model.predict(
@@ -105,6 +119,7 @@ def evaluate(
     seed: int = 0,
     deterministic: bool = False,
     n_envs: int = EVAL_ENVS,
+    detector: str | None = None,
 ) -> dict:
     """Run the first ``episodes`` fixed episodes of ``split`` (all by default).
 
@@ -114,6 +129,9 @@ def evaluate(
     :param n_envs: envs a model steps together, one batched forward per step (see
         :mod:`affnav_sb3.rollout`); sampled results are reproducible for a given seed and
         ``n_envs``.
+    :param detector: ``--detector`` of the env (``auto``, ``gt``, ``noisy`` or a checkpoint);
+        None: the one a model was trained with, and ``gt`` for the named agents, which read no
+        detections.
     """
     if n_envs < 1:
         raise UsageError(f"n_envs must be >= 1, got {n_envs}")
@@ -122,20 +140,30 @@ def evaluate(
 
         dataset = default_dataset()
 
+    path = Path(agent_name)
+    is_model = path.suffix == ".zip" or path.exists()
+    agent = (
+        ModelAgent(path, deterministic=deterministic, seed=seed)
+        if is_model
+        else make_agent(agent_name, seed)
+    )
+    if detector is not None:
+        det = detector_kwargs(detector, dataset)
+    else:
+        det = agent.detector if is_model else {"detector": "gt"}
+
     def make() -> gym.Env:
         return gym.make(
             "AffNav/AffordanceNav-v0",
             dataset=dataset,
             split=split,
             render_mode="rgb_array" if video else None,
+            **det,
         )
 
     env = make()
-    path = Path(agent_name)
-    if path.suffix == ".zip" or path.exists():
-        agent = ModelAgent(path, deterministic=deterministic, seed=seed, env=env)
-    else:
-        agent = make_agent(agent_name, seed)
+    if is_model:
+        agent.bind(env)
     n = (
         len(env.unwrapped.episodes)
         if episodes is None
@@ -186,6 +214,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="greedy actions for a model (default: sampled, seeded)",
     )
+    ap.add_argument(
+        "--detector",
+        help="the env's detections: auto (DATASET/detector.pt), gt, noisy or a checkpoint "
+        "(default: those the model was trained with)",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.split not in ("val", "test"):
@@ -205,6 +238,7 @@ def main(argv: list[str] | None = None) -> None:
             args.seed,
             args.deterministic,
             args.n_envs,
+            args.detector,
         )
     except (ValueError, DatasetError, FileNotFoundError, UsageError) as e:
         sys.exit(f"error: {e}")

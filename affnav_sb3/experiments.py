@@ -46,6 +46,11 @@ MODELS = {
     "Ours(AFFOR)": "affor",
     "Ours(ALL)": "omg",
 }
+#: The methods whose policy reads the tool detections (the OMG's tool nodes); the others get
+#: the same results with any detector, so they run once, with the ground truth.
+DETECTION_READERS = ("Ours(GRAPH)", "Ours(ALL)")
+#: ``--detectors``: the env's detections (``affnav_sb3.train --detector``; learned = ``auto``).
+DETECTORS = {"learned": "auto", "gt": "gt", "noisy": "noisy"}
 TABLES = {
     1: ["RANDOM", "BASELINE", "OBJNAVIGATION", "INTEXP", "Ours(ALL)"],
     2: ["RANDOM", "BASELINE", "OBJNAVIGATION", "INTEXP", "Ours(ALL)"],
@@ -84,11 +89,12 @@ PROTOCOLS = {
 }
 
 
-def run_name(model: str, seed: int) -> str:
-    return f"{model.replace('(', '_').replace(')', '')}_s{seed}"
+def run_name(model: str, seed: int, detector: str = "gt") -> str:
+    det = "" if detector == "gt" else f"_{detector}"
+    return f"{model.replace('(', '_').replace(')', '')}{det}_s{seed}"
 
 
-def config_hash(model: str, seed: int, proto: Protocol, dataset: Path) -> str:
+def config_hash(model: str, seed: int, proto: Protocol, dataset: Path, detector: str = "gt") -> str:
     """What a finished run must match to be skipped."""
     from affnav_sb3.models import dataset_identity
 
@@ -100,6 +106,8 @@ def config_hash(model: str, seed: int, proto: Protocol, dataset: Path) -> str:
         "manifest": ident["manifest_sha256"],
         "version": __import__("affnav_sb3").__version__,
     }
+    if detector != "gt":  # runs made before the detector axis read the ground truth
+        key["detector"] = detector
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -108,8 +116,12 @@ def frozen_checkpoints(run_dir: Path) -> dict[str, str]:
     whose networks were retrained differently (e.g. on another machine) can be told apart."""
     import yaml
 
-    record = yaml.safe_load((run_dir / "config.yml").read_text())["extractor_config"]["kwargs"]
-    return {k: v["sha256"] for k, v in record.items() if isinstance(v, dict) and "sha256" in v}
+    config = yaml.safe_load((run_dir / "config.yml").read_text())
+    record = config["extractor_config"]["kwargs"]
+    out = {k: v["sha256"] for k, v in record.items() if isinstance(v, dict) and "sha256" in v}
+    if "sha256" in config.get("detector", {}):
+        out["detector"] = config["detector"]["sha256"]
+    return out
 
 
 def _test_records(
@@ -130,17 +142,20 @@ def run_one(
     out: Path,
     progress: bool = False,
     threads: int = 2,
+    detector: str = "gt",
 ) -> Path:
     """Train (or resume), select on val, evaluate on test; write ``runs/<name>.json``.
 
+    :param detector: a key of :data:`DETECTORS`, the env's detections.
     :return: the JSON file (existing and skipped when its config hash matches).
     """
-    name = run_name(model, seed)
+    name = run_name(model, seed, detector)
     path = out / "runs" / f"{name}.json"
-    chash = config_hash(model, seed, proto, dataset)
+    chash = config_hash(model, seed, proto, dataset, detector)
     if path.is_file() and json.loads(path.read_text()).get("config_hash") == chash:
         return path
     result: dict[str, Any] = {"model": model, "seed": seed, "config_hash": chash}
+    result["detector"] = detector
     extractor = MODELS[model]
     if extractor is None:
         result["test_sampled"] = _test_records(
@@ -157,6 +172,7 @@ def run_one(
         argv += ["--n-envs", str(proto.n_envs), "--save-freq", str(proto.eval_freq)]
         argv += [] if progress else ["--no-progress"]
         argv += ["--features", proto.features, "--num-threads", str(threads)]
+        argv += ["--detector", DETECTORS[detector]]
         for net in ("classifier", "encoder", "landscape"):
             argv += [f"--{net}", proto.frozen]
         if proto.n_steps:
@@ -229,8 +245,19 @@ def paired_test(a: list[list[dict]], b: list[list[dict]], key: str = "success", 
     return float(d.mean()) * 100, p, len(ids)
 
 
-def write_tables(out: Path, tables: list[int], results: dict[str, list[dict]], cmd: str) -> Path:
-    """``tables.md`` from the run JSON files: mean ± sd [95% CI half-width] over seeds."""
+def write_tables(
+    out: Path,
+    tables: list[int],
+    results: dict[str, list[dict]],
+    cmd: str,
+    by_detector: dict[tuple[str, str], list[dict]] | None = None,
+) -> Path:
+    """``tables.md`` from the run JSON files: mean ± sd [95% CI half-width] over seeds.
+
+    :param results: method -> its runs (Tables 1-3).
+    :param by_detector: (method, detector) -> runs, for Table 4 (detections), when there is
+        more than one detector.
+    """
     lines = [f"# Tables (ours, {cmd})", "", "Cells: mean ± sd over seeds [± 95% CI half-width],"]
     lines += ["sampled actions on the whole test file; paper rows are AI2-THOR's, labelled.", ""]
 
@@ -294,6 +321,35 @@ def write_tables(out: Path, tables: list[int], results: dict[str, list[dict]], c
                 p = PAPER["table3"][m]
                 lines.append(f"| {m} | {sr} | {spl} | {p[0]:.1f} | {p[1]:.1f} |")
         lines.append("")
+    dets = sorted({d for (m, d) in by_detector or {} if m in DETECTION_READERS})
+    if len(dets) > 1:
+        lines += ["## Table 4 (detections: how much of the gain is perception)", ""]
+        lines += ["| model | detections | ALL SR | ALL SPL | L≥5 SR | L≥5 SPL | seeds |"]
+        lines += ["|:--|:--|--:|--:|--:|--:|--:|"]
+        for (m, d), rs in sorted(
+            by_detector.items(), key=lambda kv: (list(MODELS).index(kv[0][0]), kv[0][1])
+        ):
+            if m in DETECTION_READERS or m == "BASELINE":
+                cells = [
+                    _cell([r["summary"][g][k] for r in rs])
+                    for g in ("all", "l_ge_5")
+                    for k in ("sr", "spl")
+                ]
+                what = d if m in DETECTION_READERS else "(reads none)"
+                lines.append(f"| {m} | {what} | {' | '.join(cells)} | {len(rs)} |")
+        lines.append("")
+        base = by_detector.get(("BASELINE", "gt"))
+        for d in dets:
+            ours = by_detector.get(("Ours(ALL)", d))
+            if ours and base:
+                diff, p, n = paired_test(
+                    [r["test_sampled"] for r in ours], [r["test_sampled"] for r in base]
+                )
+                lines.append(
+                    f"Paired test, Ours(ALL) with {d} detections − BASELINE, success: "
+                    f"{diff:+.1f} points over {n} test episodes, p = {p:.4f}."
+                )
+        lines.append("")
     path = out / "tables.md"
     write_atomic(path, "\n".join(lines) + "\n")
     return path
@@ -347,7 +403,8 @@ def fig6_episode(dataset: Path) -> int | None:
     paper's Fig. 6); else the first 'heat bread' test episode; None if there is none."""
     import gymnasium as gym
 
-    env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="test").unwrapped
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="test", detector="gt")
+    env = env.unwrapped
     first = None
     for k, ep in enumerate(env.episodes):
         if ep["affordance"] != "heat bread":
@@ -378,12 +435,11 @@ def write_fig6(out: Path, dataset: Path, models: dict[str, Path | None], seed: i
         return path
     fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.6), squeeze=False)
     for ax, (name, zip_path) in zip(axes[0], models.items(), strict=True):
-        env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="test")
-        agent = (
-            make_agent("random", seed)
-            if zip_path is None
-            else ModelAgent(zip_path, seed=seed, env=env)
-        )
+        agent = make_agent("random", seed) if zip_path is None else ModelAgent(zip_path, seed=seed)
+        det = {"detector": "gt"} if zip_path is None else agent.detector
+        env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="test", **det)
+        if zip_path is not None:
+            agent.bind(env)
         obs, info = env.reset(options={"episode_id": k})
         base = env.unwrapped
         start = base.grid.decode(base.state)[0]
@@ -442,6 +498,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, help="seeds per model (default: the protocol's)")
     ap.add_argument("--protocol", default="quick", help=f"one of {', '.join(PROTOCOLS)}")
     ap.add_argument("--models", nargs="+", help=f"a subset of {', '.join(MODELS)}")
+    ap.add_argument(
+        "--detectors",
+        nargs="+",
+        default=["learned"],
+        help=f"detections of {', '.join(DETECTION_READERS)}, of {', '.join(DETECTORS)}; the "
+        "first fills Tables 1-3, all of them Table 4 (the other methods read none)",
+    )
     ap.add_argument("--dataset", type=Path, help="dataset folder (default: the protocol's preset)")
     ap.add_argument("--ray", metavar="ADDRESS", help="run each (model, seed) as a Ray task")
     ap.add_argument("--workers", type=int, default=1, help="local Ray workers (with --ray local)")
@@ -468,6 +531,10 @@ def main(argv: list[str] | None = None) -> None:
         unknown = [m for m in models if m not in MODELS]
         if unknown:
             raise UsageError(f"unknown --models {unknown}; valid: {', '.join(MODELS)}")
+        bad = [d for d in args.detectors if d not in DETECTORS]
+        if bad:
+            raise UsageError(f"unknown --detectors {bad}; valid: {', '.join(DETECTORS)}")
+        primary = args.detectors[0]
         proto = PROTOCOLS[args.protocol]
         seeds = proto.seeds if args.seeds is None else args.seeds
         if seeds < 1 or args.workers < 1 or args.num_threads < 1:
@@ -476,9 +543,14 @@ def main(argv: list[str] | None = None) -> None:
         if not os.access(args.out, os.W_OK):
             raise UsageError(f"--out {args.out}: not writable")
         dataset = _dataset_for(proto, args.dataset)
-        jobs = [(m, s) for s in range(seeds) for m in models]
+        jobs = [
+            (m, s, d)
+            for s in range(seeds)
+            for m in models
+            for d in (args.detectors if m in DETECTION_READERS else ["gt"])
+        ]
         if args.report:
-            done = {(m, s): args.out / "runs" / f"{run_name(m, s)}.json" for m, s in jobs}
+            done = {j: args.out / "runs" / f"{run_name(*j)}.json" for j in jobs}
             jobs = [j for j in jobs if done[j].is_file()]
             paths = [done[j] for j in jobs]
             if not jobs:
@@ -495,21 +567,30 @@ def main(argv: list[str] | None = None) -> None:
             task = ray.remote(num_cpus=1)(run_one)
             paths = ray.get(
                 [
-                    task.remote(m, s, proto, dataset, args.out, False, args.num_threads)
-                    for m, s in jobs
+                    task.remote(m, s, proto, dataset, args.out, False, args.num_threads, d)
+                    for m, s, d in jobs
                 ]
             )
         else:
             paths = []
-            for m, s in jobs:
-                log.info("run %s seed %d (%d of %d)", m, s, len(paths) + 1, len(jobs))
+            for m, s, d in jobs:
+                log.info("run %s %s seed %d (%d of %d)", m, d, s, len(paths) + 1, len(jobs))
                 paths.append(
-                    run_one(m, s, proto, dataset, args.out, args.progress, args.num_threads)
+                    run_one(m, s, proto, dataset, args.out, args.progress, args.num_threads, d)
                 )
-        results: dict[str, list[dict]] = {}
-        for (m, _), p in zip(jobs, paths, strict=True):
-            results.setdefault(m, []).append(json.loads(Path(p).read_text()))
-        cmd = f"--protocol {args.protocol}, {proto.steps} steps per run, dataset {dataset.name}"
+        by_detector: dict[tuple[str, str], list[dict]] = {}
+        for (m, _, d), p in zip(jobs, paths, strict=True):
+            by_detector.setdefault((m, d), []).append(json.loads(Path(p).read_text()))
+        # Tables 1-3 and the figures: each method with the first detector (or none it reads).
+        results = {
+            m: rs
+            for (m, d), rs in by_detector.items()
+            if d == primary or m not in DETECTION_READERS
+        }
+        cmd = (
+            f"--protocol {args.protocol}, {proto.steps} steps per run, dataset {dataset.name}, "
+            f"detections of {' and '.join(DETECTION_READERS)}: {primary}"
+        )
         nets = {
             (k, v)
             for rs in results.values()
@@ -520,7 +601,7 @@ def main(argv: list[str] | None = None) -> None:
         if mixed:  # e.g. a later session retrained the frozen networks on another machine
             cmd += f"; WARNING: runs used different {', '.join(mixed)} checkpoints"
             log.warning("runs used different %s checkpoints", ", ".join(mixed))
-        table = write_tables(args.out, args.tables, results, cmd)
+        table = write_tables(args.out, args.tables, results, cmd, by_detector)
         print(table.read_text())
         if not args.no_figures:
             write_fig5(args.out, results)
@@ -529,7 +610,7 @@ def main(argv: list[str] | None = None) -> None:
                 if MODELS[m] is None
                 else args.out
                 / "logs"
-                / run_name(m, 0)
+                / run_name(m, 0, primary if m in DETECTION_READERS else "gt")
                 / "a2c/AffNav-AffordanceNav-v0_1/best_model.zip"
                 for m in models
             }

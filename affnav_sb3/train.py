@@ -50,6 +50,7 @@ FROZEN_FILES = {
     "classifier": "manipulation_classifier.pt",
     "encoder": "visual_encoder.pt",
     "landscape": "landscape.pt",
+    "detector": "detector.pt",
 }
 #: Extractor kwargs that are recorded in config.yml by hash or spec, not inlined.
 BULKY_KWARGS = (
@@ -176,6 +177,36 @@ def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True
     return str(path.resolve())
 
 
+def detector_setup(choice: str, dataset: Path, progress: bool = True) -> dict:
+    """The env kwargs of ``--detector``, with a learned detector's rows stored first.
+
+    ``auto`` trains ``DATASET/detector.pt`` once (from the generic encoder's backbone, which is
+    trained first if needed) and stores its rows; a checkpoint path only gets its rows stored.
+    """
+    from affnav_sb3.dataset.learned_detections import detections_dir
+    from affnav_sb3.envs.affordance_nav import detector_kwargs
+
+    kwargs = detector_kwargs(choice, dataset)
+    if kwargs["detector"] != "learned":
+        return kwargs
+    path = Path(kwargs["detector_checkpoint"])
+    if path.is_file() and (detections_dir(dataset, path) / "meta.json").is_file():
+        return kwargs
+    import fcntl
+
+    from affnav_sb3.perception import train_detector
+
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # parallel runs train and store it once
+        if not path.is_file() or not (detections_dir(dataset, path) / "meta.json").is_file():
+            argv = ["--dataset", str(dataset), "--out", str(path)]
+            if not path.is_file():
+                log.info("training the tool detector once for %s -> %s", dataset, path)
+                argv += ["--backbone", resolve_frozen("encoder", "auto", dataset, progress)]
+            train_detector.main(argv + ([] if progress else ["--no-progress"]))
+    return kwargs
+
+
 def with_word_vectors(graph, path: Path):
     """The graph with its node word vectors recomputed from a GloVe text file."""
     from affnav_sb3.perception.embeddings import load_word_vectors
@@ -298,6 +329,15 @@ def _frozen_record(choice: str, spec: dict | None, used: bool) -> dict | str:
     return {"choice": choice, "path": spec["path"], "sha256": spec["sha256"]}
 
 
+def _detector_record(kwargs: dict) -> dict:
+    """What config.yml records of the detector: its kind and a learned one's SHA-256."""
+    if kwargs["detector"] != "learned":
+        return dict(kwargs)
+    from affnav_sb3.dataset.learned_detections import checkpoint_sha
+
+    return {**kwargs, "sha256": checkpoint_sha(kwargs["detector_checkpoint"])}
+
+
 def _git_commit() -> str | None:
     import subprocess
 
@@ -404,6 +444,13 @@ def build_parser() -> argparse.ArgumentParser:
         "on first use trains) DATASET/landscape.pt; 'none' an untrained one",
     )
     ap.add_argument(
+        "--detector",
+        default="auto",
+        help="the env's tool detections: 'auto' the learned detector DATASET/detector.pt "
+        "(trained once, on first use), 'gt' the instance segmentation's, 'noisy' those with "
+        "the measured error rates, or a detector checkpoint",
+    )
+    ap.add_argument(
         "--features",
         default="table",
         choices=("table", "live"),
@@ -457,6 +504,14 @@ def validate(args: argparse.Namespace) -> None:
         choice = getattr(args, flag)
         if choice not in ("auto", "none") and not Path(choice).is_file():
             raise UsageError(f"--{flag} {choice}: no such file (or use auto, none)")
+    if args.detector not in ("auto", "gt", "noisy") and not Path(args.detector).is_file():
+        raise UsageError(f"--detector {args.detector}: no such file (or use auto, gt, noisy)")
+    for kind, items in (
+        ("--env-kwargs", args.env_kwargs),
+        ("--eval-env-kwargs", args.eval_env_kwargs),
+    ):
+        if any(i.split(":")[0] in ("detector", "detector_checkpoint") for i in items or []):
+            raise UsageError(f"{kind}: set the detector with --detector")
     from affnav_sb3.extractors.omg import RGB_BRANCHES
 
     if args.rgb_branch not in RGB_BRANCHES:
@@ -514,8 +569,9 @@ def train(args: argparse.Namespace) -> dict:
     eval_kwargs = env_kwargs if args.eval_env_kwargs is None else parse_params(args.eval_env_kwargs)
     progress = _show_progress(args)
     dataset = Path(args.dataset or default_dataset())
-    env_kwargs = {"dataset": str(dataset), **env_kwargs}
-    eval_kwargs = {"dataset": str(dataset), **eval_kwargs}
+    detector = detector_setup(args.detector, dataset, progress)
+    env_kwargs = {"dataset": str(dataset), **env_kwargs, **detector}
+    eval_kwargs = {"dataset": str(dataset), **eval_kwargs, **detector}
     run = next_run_dir(args.log_folder, args.algo, args.env, args.resume)
     ckpt = latest_checkpoint(run) if args.resume else None
     if args.resume and ckpt is None:
@@ -538,6 +594,7 @@ def train(args: argparse.Namespace) -> dict:
         "extractor": args.extractor,
         "extractor_config": extractor_record,
         "features": args.features,
+        "detector": _detector_record(detector),
         "n_envs": n_envs,
         "n_timesteps": n_timesteps,
         "seed": args.seed,
@@ -577,7 +634,7 @@ def train(args: argparse.Namespace) -> dict:
             verbose=0,
             **hp,
         )
-        stamp(model, dataset, algo=args.algo, extractor=args.extractor)
+        stamp(model, dataset, algo=args.algo, extractor=args.extractor, detector=detector)
     if args.features == "table":
         from affnav_sb3.features import attach
 

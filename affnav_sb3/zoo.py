@@ -5,7 +5,8 @@ A YAML ``policy_kwargs`` string cannot name a custom extractor, so these add the
 built by :func:`affnav_sb3.train.extractor_setup` exactly as ``python -m affnav_sb3.train`` builds
 it, to the shipped settings of ``affnav_sb3/configs/<algo>.yml``. The frozen networks follow
 ``$AFFNAV_CLASSIFIER`` and ``$AFFNAV_ENCODER`` (``auto``, the default, trains each once per
-dataset; ``none`` leaves it untrained; or a checkpoint path).
+dataset; ``none`` leaves it untrained; or a checkpoint path), and the env's detections follow
+``$AFFNAV_DETECTOR`` (``train --detector``: ``auto``, ``gt``, ``noisy`` or a checkpoint).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import torch as th
 def zoo_hyperparams(algo: str) -> dict:
     """``{env_id: hyperparams}`` for rl_zoo3, with the OMG extractor in ``policy_kwargs``."""
     from affnav_sb3.collect import default_dataset
-    from affnav_sb3.train import ENV_ID, extractor_setup, load_hyperparams
+    from affnav_sb3.train import ENV_ID, detector_setup, extractor_setup, load_hyperparams
 
     dataset = default_dataset()
     base = load_hyperparams(algo, ENV_ID, None)
@@ -35,7 +36,10 @@ def zoo_hyperparams(algo: str) -> dict:
     return {
         ENV_ID: {
             **base,
-            "env_kwargs": {"dataset": str(dataset)},
+            "env_kwargs": {
+                "dataset": str(dataset),
+                **detector_setup(os.environ.get("AFFNAV_DETECTOR", "auto"), dataset),
+            },
             "policy_kwargs": policy_kwargs,
             "callback": callback,
         }

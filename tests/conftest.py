@@ -12,7 +12,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
     from affnav_sb3.collect import collect
+    from affnav_sb3.perception import train_detector
 
     root = tmp_path_factory.mktemp("data") / "tiny"
     collect("tiny", root, workers=2, quiet=True)
+    # The env's default detections are a learned detector's stored rows: a small one here (the
+    # real command, a few seconds), so that every env test reads them as users' envs do.
+    train_detector.main(
+        ["--dataset", str(root), "--out", str(root / "detector.pt"), "--backbone", "none"]
+        + ["--train-frames", "96", "--val-frames", "48", "--epochs", "1", "--no-progress"]
+        + ["--num-threads", "1"]
+    )
     return root

@@ -151,6 +151,7 @@ def test_detector_noise_and_extra_keys(tiny_dataset):
         "AffNav/AffordanceNavLive-v0",
         dataset=tiny_dataset,
         extra_keys=("depth", "segmentation"),
+        detector="noisy",
         detector_noise={"miss_rate": 1.0},
     )
     obs, _ = env.reset(seed=0)

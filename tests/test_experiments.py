@@ -13,6 +13,7 @@ from affnav_sb3.experiments import main, paired_test
 def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_path, capsys):
     out = tmp_path / "exp"
     argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)]
+    argv += ["--detectors", "gt", "learned"]
     argv += ["--tables", "1", "3", "--models", "RANDOM", "BASELINE", "Ours(ALL)"]
     main(argv)
     for name in ("tables.md", "fig5a.png", "fig5b.png", "fig6.png"):
@@ -20,6 +21,11 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     tables = (out / "tables.md").read_text()
     assert "## Table 1" in tables and "## Table 3" in tables and "paper: Ours(ALL)" in tables
     assert "Paired test, Ours(ALL) − BASELINE" in tables
+    # The detector axis: Ours(ALL) once per detector, BASELINE (which reads none) once.
+    assert "## Table 4" in tables and "Ours(ALL) with learned detections − BASELINE" in tables
+    learned = json.loads((out / "runs" / "Ours_ALL_learned_s0.json").read_text())
+    assert learned["detector"] == "learned" and "detector" in learned["frozen_sha256"]
+    assert not (out / "runs" / "BASELINE_learned_s0.json").exists()
     run = json.loads((out / "runs" / "Ours_ALL_s0.json").read_text())
     assert len(run["test_sampled"]) == 6 and len(run["test_greedy"]) == 6
     assert run["curve"]["timesteps"] and "sr_heat" in run["curve"]
@@ -56,6 +62,7 @@ def test_paired_test_finds_a_real_difference_and_not_a_null_one():
         (["--tables", "4"], "unknown --tables [4]"),
         (["--models", "DQN"], "unknown --models ['DQN']"),
         (["--seeds", "0"], "--seeds, --workers and --num-threads must be >= 1"),
+        (["--detectors", "yolo"], "unknown --detectors ['yolo']; valid: learned, gt, noisy"),
     ],
 )
 def test_bad_input_is_one_line(flags, message, tmp_path, capsys):

@@ -150,6 +150,8 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
         (["-params", "n_stepz:5"], "unknown hyperparameters ['n_stepz'] for a2c"),
         (["-params", "n_steps:five"], "hyperparameter n_steps: 'five' is not a number"),
         (["--eval-episodes", "0"], "--eval-episodes 0: must be >= 1"),
+        (["--detector", "yolo"], "--detector yolo: no such file (or use auto, gt, noisy)"),
+        (["--env-kwargs", "detector:'gt'"], "--env-kwargs: set the detector with --detector"),
         (
             ["-params", "policy_kwargs:__import__('pathlib').Path('pwned').touch()"],
             "policy_kwargs: \"__import__('pathlib').Path('pwned').touch()\" is not allowed",

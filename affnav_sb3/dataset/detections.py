@@ -91,3 +91,29 @@ def detector_for_scene(record: dict, tools: list[str]) -> GroundTruthDetector:
     for o in record["objects"]:
         rows[o["id"]] = index.get(o["type"], -1)
     return GroundTruthDetector(rows, len(tools))
+
+
+def instance_boxes(
+    instance: np.ndarray, object_rows: np.ndarray, min_pixels: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every tool instance of one frame: its tool-type row and pixel box.
+
+    What a detector is trained and scored on (all instances; the env's row per type is the
+    largest of them, :class:`GroundTruthDetector`).
+
+    :param instance: ``(H, W)`` instance segmentation (object ids, -1 for none).
+    :param object_rows: for each object id of the scene, its tool-type row or -1.
+    :param min_pixels: instances with fewer visible pixels are dropped (slivers at the frame's
+        edge that no detector can be asked to find).
+    :return: ``(rows (n,), boxes (n, 4) as x1, y1, x2, y2 in pixels, exclusive ends)``.
+    """
+    ids, counts = np.unique(instance[instance >= 0], return_counts=True)
+    keep = (counts >= min_pixels) & (ids < len(object_rows))
+    ids = ids[keep]
+    rows = np.asarray(object_rows)[ids] if len(ids) else np.zeros(0, np.int64)
+    ids, rows = ids[rows >= 0], rows[rows >= 0]
+    boxes = np.zeros((len(ids), 4), dtype=np.float32)
+    for k, oid in enumerate(ids):
+        ys, xs = np.nonzero(instance == oid)
+        boxes[k] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+    return rows.astype(np.int64), boxes

@@ -11,9 +11,10 @@ place where it can be done, then issue ``Done``. Target places were mined by Alg
 ## Observation
 A ``Dict``: ``rgb`` (uint8, 3×H×W), ``affordance`` (``MultiDiscrete([5, n_targets])``: the
 manipulation and target indices), ``detections`` (float32, n_tool_types×5: confidence and a
-normalised box per tool type), ``frame_index`` (float32 (1,): the frame's row in the dataset's
-frame order, so that a model can read offline frozen features instead of recomputing them; the
-env knows nothing of models). ``extra_keys`` may add ``depth`` and ``segmentation``.
+normalised box per tool type, from the detector that ``detector`` names: by default a learned
+one's stored rows), ``frame_index`` (float32 (1,): the frame's row in the dataset's frame order,
+so that a model can read offline frozen features instead of recomputing them; the env knows
+nothing of models). ``extra_keys`` may add ``depth`` and ``segmentation``.
 
 ## Rewards (the paper's Eq. 3)
 +5 for Done at the target place nearest the start, +4 for Done at another target place, −0.01
@@ -36,6 +37,7 @@ from affnav_sb3.dataset.detections import DetectorNoise, GroundTruthDetector, de
 from affnav_sb3.dataset.episodes import grid_for, has_start, nearest_targets, sample_episode
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend, LiveBackend, View
+from affnav_sb3.dataset.learned_detections import CHECKPOINT, LearnedDetections, default_noise
 from affnav_sb3.hints import did_you_mean
 from affnav_sb3.metrics import spl
 from affnav_sb3.planning import MANIPULATIONS
@@ -44,8 +46,25 @@ from affnav_sb3.world.grid import ACTIONS
 SPLITS = ("train", "val", "test")
 BACKENDS = ("cache", "live")
 EXTRA_KEYS = ("depth", "segmentation")
+#: ``detector=``: a trained detector's stored rows, the instance segmentation's, or those with
+#: random misses, jitter and false positives.
+DETECTORS = ("learned", "gt", "noisy")
 REWARD_NEAREST, REWARD_OTHER, STEP_PENALTY = 5.0, 4.0, -0.01
 MAX_STEPS = {"default": 100, "LivingRoom": 200}
+
+
+def detector_kwargs(choice: str, dataset: str | Path) -> dict:
+    """The env kwargs of a ``--detector`` choice of the CLIs.
+
+    :param choice: ``auto`` (the dataset's ``detector.pt``), ``gt``, ``noisy`` or a checkpoint.
+    :param dataset: the dataset folder.
+    """
+    if choice in ("gt", "noisy"):
+        return {"detector": choice}
+    path = Path(dataset) / CHECKPOINT if choice == "auto" else Path(choice)
+    if not path.is_file() and choice != "auto":
+        raise ValueError(f"--detector {choice}: no such file (or use auto, gt, noisy)")
+    return {"detector": "learned", "detector_checkpoint": str(path.resolve())}
 
 
 _DISTANCES: dict[tuple, np.ndarray] = {}
@@ -87,7 +106,14 @@ class AffordanceNavEnv(gym.Env):
     :param backend: ``"cache"`` (pre-rendered, memory-mapped) or ``"live"`` (pybullet per step).
     :param max_steps: truncation; ``None`` follows the protocol (100, or 200 in living rooms).
     :param extra_keys: any of ``"depth"`` (live backend) and ``"segmentation"``.
-    :param detector_noise: a :class:`DetectorNoise` (or its kwargs) for a realistic detector.
+    :param detector: ``"learned"`` reads the rows that
+        ``python -m affnav_sb3.perception.train_detector`` stored for ``detector_checkpoint``
+        (the env runs no network); ``"gt"`` the instance segmentation's (confidence 1, the
+        largest instance per type); ``"noisy"`` those through ``detector_noise``.
+    :param detector_checkpoint: the learned detector (default ``DATASET/detector.pt``); only its
+        bytes are hashed, to find its rows.
+    :param detector_noise: with ``detector="noisy"``, a :class:`DetectorNoise` or its kwargs
+        (default: the learned detector's measured rates, ``dataset/data/detector_noise.json``).
     :param scenes: restrict to these scene names (e.g. for a per-room study).
     """
 
@@ -101,6 +127,8 @@ class AffordanceNavEnv(gym.Env):
         backend: str = "cache",
         max_steps: int | None = None,
         extra_keys: tuple[str, ...] = (),
+        detector: str = "learned",
+        detector_checkpoint: str | Path | None = None,
         detector_noise=None,
         scenes: list[str] | None = None,
         render_mode: str | None = None,
@@ -115,6 +143,14 @@ class AffordanceNavEnv(gym.Env):
         if "depth" in extra_keys and backend != "live":
             raise ValueError(
                 "the depth key needs backend='live' (the cache stores RGB and segmentation only)"
+            )
+        if detector not in DETECTORS:
+            raise ValueError(f"Unknown detector {detector!r}; valid: {', '.join(DETECTORS)}")
+        if detector_noise is not None and detector != "noisy":
+            raise ValueError(f"detector_noise needs detector='noisy' (got detector={detector!r})")
+        if detector_checkpoint is not None and detector != "learned":
+            raise ValueError(
+                f"detector_checkpoint needs detector='learned' (got detector={detector!r})"
             )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"Unknown render_mode {render_mode!r}; valid: rgb_array")
@@ -154,8 +190,14 @@ class AffordanceNavEnv(gym.Env):
             if backend == "cache"
             else LiveBackend(image_size, depth="depth" in extra_keys)
         )
+        self.detector = detector
+        if detector == "noisy" and detector_noise is None:
+            detector_noise = default_noise()
         self.noise = (
             DetectorNoise(**detector_noise) if isinstance(detector_noise, dict) else detector_noise
+        )
+        self._learned = (
+            LearnedDetections(self.data, detector_checkpoint) if detector == "learned" else None
         )
         self._detectors: dict[str, GroundTruthDetector] = {}
         n_tools = len(self.data.tools)
@@ -186,7 +228,12 @@ class AffordanceNavEnv(gym.Env):
     def _observe(self) -> dict:
         rec = self.scene
         view: View = self.backend.view(rec, self.state)
-        det = view.detections if view.detections is not None else self._detector(rec)(view.instance)
+        if self._learned is not None:
+            det = self._learned.rows(rec["scene"], self.state)
+        elif view.detections is not None:
+            det = view.detections
+        else:
+            det = self._detector(rec)(view.instance)
         if self.noise is not None:
             det = self.noise.apply(det, self.np_random)
         obs = {

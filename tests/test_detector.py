@@ -1,0 +1,216 @@
+"""The learned tool detector: decoding, metrics, training, its CLI and the env's option."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import affnav_sb3  # noqa: F401  (registers the envs)
+from affnav_sb3.dataset.detections import instance_boxes
+from affnav_sb3.dataset.folder import Dataset
+from affnav_sb3.dataset.learned_detections import detections_dir
+from affnav_sb3.perception import train_detector
+from affnav_sb3.perception.detector import (
+    ToolDetector,
+    coco_metrics,
+    detector_loss,
+    load_detector,
+    row_metrics,
+    save_detector,
+)
+
+TOOLS = ["Microwave", "Toaster", "Pan"]
+
+
+def _fixed_outputs(model: ToolDetector, heat: th.Tensor, box: th.Tensor) -> None:
+    model.forward = lambda x: (heat, box)  # decoding only: the network is not under test here
+
+
+def test_rows_keep_the_highest_confidence_box_per_type_and_drop_low_scores():
+    model = ToolDetector(TOOLS).eval()
+    heat = th.full((1, 3, 16, 16), -10.0)
+    heat[0, 0, 2, 3] = 1.0  # two Microwave peaks: the stronger one at (row 8, col 10) wins
+    heat[0, 0, 8, 10] = 3.0
+    heat[0, 1, 5, 5] = -4.0  # Toaster below the 0.05 score threshold: absent
+    box = th.zeros((1, 4, 16, 16))  # centre offset 0.5 (sigmoid 0), size e^0 = 1 cell
+    _fixed_outputs(model, heat, box)
+    rows = model.rows(th.zeros((1, 3, 64, 64), dtype=th.uint8))[0].numpy()
+    assert rows[0, 0] == pytest.approx(1 / (1 + np.exp(-3.0)), rel=1e-5)
+    np.testing.assert_allclose(rows[0, 1:], [10 / 16, 8 / 16, 11 / 16, 9 / 16], atol=1e-6)
+    assert not rows[1].any() and not rows[2].any()
+    dets = model.detections(th.zeros((1, 3, 64, 64), dtype=th.uint8), k=2)[0]
+    assert list(dets[0]) == [0, 0] and dets[1][0] > dets[1][1]  # both local maxima, in order
+
+
+def test_coco_metrics_perfect_shifted_and_missed():
+    gts = [(np.array([0, 1]), np.array([[0.1, 0.1, 0.5, 0.5], [0.6, 0.6, 0.9, 0.9]]))]
+    perfect = [(np.array([0, 1]), np.array([0.9, 0.8]), gts[0][1].copy())]
+    m = coco_metrics(perfect, gts, 3)
+    assert np.allclose(m["ap"][:2], 1.0) and np.isnan(m["ap"][2]).all()
+    assert np.allclose(m["recall50"][:2], 1.0) and list(m["n_gt"]) == [1, 1, 0]
+    shifted = [(np.array([0]), np.array([0.9]), np.array([[0.15, 0.1, 0.55, 0.5]]))]
+    m = coco_metrics(shifted, gts, 3)  # IoU 0.78: a hit at 0.5-0.75, a miss above
+    assert m["ap"][0, 0] == 1.0 and m["ap"][0, -1] == 0.0
+    assert m["ap"][1, 0] == 0.0 and m["recall50"][1] == 0.0  # the Toaster was missed
+
+
+def test_row_metrics_count_hits_misses_and_false_positives():
+    truth = np.zeros((2, 3, 5), np.float32)
+    truth[:, 0] = [1, 0.1, 0.1, 0.5, 0.5]
+    pred = truth.copy()
+    pred[1, 0] = 0  # missed in frame 1
+    pred[0, 2] = [0.4, 0.7, 0.7, 0.9, 0.9]  # a Pan that is not there
+    m = row_metrics(pred, truth)
+    assert m["recall50"][0] == 0.5 and m["reported"][0] == 0.5
+    assert m["false_positive"][2] == 0.5 and np.isnan(m["recall50"][2])
+
+
+def test_instance_boxes_drop_slivers_and_non_tools():
+    inst = np.full((8, 8), -1, np.int16)
+    inst[1:4, 2:6] = 0  # a tool, 12 pixels
+    inst[6, 6] = 1  # a tool, 1 pixel
+    inst[5:7, 0:2] = 2  # not a tool
+    rows, boxes = instance_boxes(inst, np.array([4, 7, -1]), min_pixels=4)
+    assert list(rows) == [4] and boxes.tolist() == [[2, 1, 6, 4]]
+
+
+def test_training_steps_lower_the_loss_on_fixed_frames(tiny_dataset):
+    th.manual_seed(0)
+    data = train_detector.DetectionSet(tiny_dataset, "train", 32, 0, 4)
+    model = ToolDetector(data.tools)
+    opt = th.optim.AdamW(model.parameters(), lr=3e-3)
+    idx = np.arange(32)
+    pos, kind, box = data.objects(idx, np.zeros(32, bool))
+    losses = []
+    for _ in range(25):
+        heat, reg = model(data.frames[idx])
+        loss = sum(detector_loss(heat, reg, pos, kind, box, 64))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0], losses[::5]
+
+
+def _cli(dataset: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        "--dataset", str(dataset), "--out", str(out), "--backbone", "none", "--train-frames",
+        "64", "--val-frames", "32", "--no-progress", "--num-threads", "1", *extra,
+    ]  # fmt: skip
+
+
+def test_a_killed_training_resumes_to_the_uninterrupted_weights(
+    tiny_dataset, tmp_path, monkeypatch
+):
+    whole = tmp_path / "whole.pt"
+    train_detector.main(_cli(tiny_dataset, whole, "--epochs", "2", "--no-precompute"))
+    calls = {"n": 0}
+    real = train_detector.evaluate
+
+    def dies_in_epoch_two(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    cut = tmp_path / "cut.pt"
+    monkeypatch.setattr(train_detector, "evaluate", dies_in_epoch_two)
+    with pytest.raises(KeyboardInterrupt):
+        train_detector.main(_cli(tiny_dataset, cut, "--epochs", "2", "--no-precompute"))
+    assert (tmp_path / "cut.pt.partial").is_file() and not cut.exists()
+    monkeypatch.setattr(train_detector, "evaluate", real)
+    train_detector.main(_cli(tiny_dataset, cut, "--epochs", "2", "--no-precompute"))
+    assert not (tmp_path / "cut.pt.partial").exists()
+    a, b = load_detector(whole).state_dict(), load_detector(cut).state_dict()
+    assert all(th.equal(a[k], b[k]) for k in a)
+    report = json.loads(cut.with_suffix(".json").read_text())
+    assert {"map50", "map", "per_type", "key_tool_recall50", "rows"} <= set(report)
+    assert [h["epoch"] for h in report["history"]] == [1, 2]
+    assert cut.with_suffix(".png").stat().st_size > 10_000
+
+
+def _run_cli(args: list[str]) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "affnav_sb3.perception.train_detector", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+def _retagged(src: Path, dst: Path, **change) -> Path:
+    payload = th.load(src, weights_only=True)
+    th.save({**payload, **change}, dst)
+    return dst
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (None, "no detector checkpoint"),
+        ({"tools": ["Microwave"]}, "was trained for 1 tool types"),
+        ({"manifest_sha256": "0" * 64}, "was trained on another version of"),
+        ({"format": "something.else"}, "is not a tool-detector checkpoint"),
+    ],
+    ids=["missing", "other-tools", "other-dataset-version", "not-a-detector"],
+)
+def test_bad_checkpoints_get_one_line(change, message, tiny_dataset, tmp_path):
+    from affnav_sb3.dataset.learned_detections import LearnedDetections
+
+    path = tmp_path / "det.pt"
+    if change is None:
+        with pytest.raises(ValueError, match=message):
+            LearnedDetections(Dataset.load(tiny_dataset), path)
+        return
+    _retagged(tiny_dataset / "detector.pt", path, **change)
+    out = _run_cli(_cli(tiny_dataset, path))
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert message in out.stderr.strip().splitlines()[-1]
+    assert str(path) in out.stderr.strip().splitlines()[-1]
+
+
+def test_stored_rows_are_the_detectors_output_on_each_frame(tiny_dataset):
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val")
+    model = load_detector(tiny_dataset / "detector.pt")
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        want = model.rows(th.from_numpy(obs["rgb"][None]))[0].numpy()
+        np.testing.assert_allclose(obs["detections"], want, atol=1e-5)
+        obs, *_ = env.step(env.action_space.sample())
+
+
+def test_each_detector_option_changes_the_detections(tiny_dataset):
+    def first(**kw):
+        env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val", **kw)
+        return env.reset(seed=0)[0]["detections"]
+
+    gt, learned = first(detector="gt"), first()
+    noisy = first(detector="noisy", detector_noise={"miss_rate": 1.0})
+    assert set(np.unique(gt[:, 0])) <= {0.0, 1.0} and gt[:, 0].any()
+    assert not np.array_equal(gt, learned)
+    assert not noisy.any()
+    assert np.array_equal(learned, first(detector="learned"))  # "learned" is the default
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(detector="yolo"), "Unknown detector 'yolo'; valid: learned, gt, noisy"),
+        (dict(detector="gt", detector_noise={"miss_rate": 0.1}), "detector_noise needs"),
+        (dict(detector="gt", detector_checkpoint="x.pt"), "detector_checkpoint needs"),
+        (dict(detector_checkpoint="/nonexistent/det.pt"), "no detector checkpoint"),
+    ],
+)
+def test_bad_detector_options(kwargs, message, tiny_dataset):
+    with pytest.raises(ValueError, match=message):
+        gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, **kwargs)
+
+
+def test_a_retrained_checkpoint_without_rows_is_not_read(tiny_dataset, tmp_path):
+    other = save_detector(ToolDetector(Dataset.load(tiny_dataset).tools), tmp_path / "new.pt")
+    assert not detections_dir(tiny_dataset, other).exists()
+    with pytest.raises(ValueError, match="no stored detections of .*new.pt"):
+        gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, detector_checkpoint=other)
