@@ -7,7 +7,9 @@ It prints, each against its target with PASS/FAIL where there is one:
 
 (a) the cache backend, ``gymnasium.make("AffNav/AffordanceNav-v0", dataset=..., split="train")``
     in this process, warm (every train scene's frame cache built and opened, and a warm-up
-    loop run first). Target >= 20,000 steps/s.
+    loop run first). Target >= 20,000 steps/s. Its detections are the learned detector's stored
+    rows (the default); the same loop with ``detector="gt"`` (the cached ground-truth rows)
+    follows, and the learned / gt ratio, which says whether the learned detector costs speed.
 (b) the live backend, ``"AffNav/AffordanceNavLive-v0"`` at 64x64, as registered (every train
     scene; the backend keeps up to 32 scenes open), and, to separate
     render cost from scene building, restricted to 4 train scenes that stay open. Target
@@ -55,10 +57,10 @@ def warm_cache(env: gym.Env) -> gym.Env:
     return env
 
 
-def make_cache_env(dataset: str) -> gym.Env:
+def make_cache_env(dataset: str, detector: str = "learned") -> gym.Env:
     """A warm cache-backend env (module level, so SubprocVecEnv workers can build it)."""
     torch.set_num_threads(1)
-    return warm_cache(gym.make(CACHE_ID, dataset=dataset, split="train"))
+    return warm_cache(gym.make(CACHE_ID, dataset=dataset, split="train", detector=detector))
 
 
 def run_single(env: gym.Env, steps: int, seed: int) -> tuple[float, float, int]:
@@ -138,6 +140,13 @@ def main() -> None:
         CACHE_ID, args.steps, run_single(env, args.steps, args.seed), TARGET_CACHE
     )
     env.close()
+    env = make_cache_env(dataset, detector="gt")
+    run_single(env, args.warmup, args.seed + 1)
+    gt_rate = report_single(
+        f"{CACHE_ID}, detector='gt'", args.steps, run_single(env, args.steps, args.seed), None
+    )
+    env.close()
+    print(f"  ratio learned / gt detections: {cache_rate / gt_rate:.2f}")
 
     print("(b) live backend, 64x64")
 

@@ -173,12 +173,19 @@ def test_bad_checkpoints_get_one_line(change, message, tiny_dataset, tmp_path):
 
 
 def test_stored_rows_are_the_detectors_output_on_each_frame(tiny_dataset):
-    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val")
+    from affnav_sb3.dataset.learned_detections import BATCH
+
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val").unwrapped
     model = load_detector(tiny_dataset / "detector.pt")
     obs, _ = env.reset(seed=3)
     for _ in range(5):
-        want = model.rows(th.from_numpy(obs["rgb"][None]))[0].numpy()
-        np.testing.assert_allclose(obs["detections"], want, atol=1e-5)
+        # Recomputed on the batch that stored it: another batch size can flip an arg-max between
+        # two cells of near-equal heat in the last float bit.
+        rgb = env.backend._load(env.scene)[0]
+        start = env.state - env.state % BATCH
+        rows = model.rows(th.from_numpy(np.array(rgb[start : start + BATCH])))
+        assert np.array_equal(obs["rgb"], rgb[env.state])
+        np.testing.assert_allclose(obs["detections"], rows[env.state - start].numpy(), atol=1e-6)
         obs, *_ = env.step(env.action_space.sample())
 
 

@@ -118,7 +118,7 @@ def write_detections(
 class LearnedDetections:
     """Reads the stored rows of one checkpoint (see the module docstring).
 
-    :param dataset: the dataset folder.
+    :param data: the dataset.
     :param checkpoint: the detector checkpoint (default ``DATASET/detector.pt``); only its
         bytes are hashed, the model is never loaded.
     :param size: the frame side the detector ran on.

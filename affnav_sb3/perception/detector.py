@@ -34,7 +34,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from affnav_sb3.perception.manipulation import CPU_WIDTH, _plain, save_atomic
+from affnav_sb3.perception.manipulation import CPU_WIDTH, _plain, read_checkpoint, save_atomic
 from affnav_sb3.perception.resnet import ResNet18
 
 CHECKPOINT_FORMAT = "affnav_sb3.tool_detector"
@@ -321,12 +321,7 @@ def load_detector_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     if not Path(path).is_file():
         raise FileNotFoundError(f"no detector checkpoint {path}")
-    payload = th.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a tool-detector checkpoint")
-    if int(payload.get("version", 0)) > CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {payload['version']} is newer than this code")
-    return payload
+    return read_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "tool-detector")
 
 
 def load_detector(path: str | os.PathLike[str]) -> ToolDetector:

@@ -38,7 +38,13 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from affnav_sb3.perception.manipulation import CPU_WIDTH, _plain, average_precision, save_atomic
+from affnav_sb3.perception.manipulation import (
+    CPU_WIDTH,
+    _plain,
+    average_precision,
+    read_checkpoint,
+    save_atomic,
+)
 from affnav_sb3.perception.resnet import ResNet18
 
 CHECKPOINT_FORMAT = "affnav_sb3.interaction_landscape"
@@ -211,12 +217,7 @@ def load_landscape_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
 
     :raises ValueError: for another file type or a newer version.
     """
-    payload = th.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not an interaction-landscape checkpoint")
-    if int(payload.get("version", 0)) > CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {payload['version']} is newer than this code")
-    return payload
+    return read_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "interaction-landscape")
 
 
 def load_landscape(path: str | os.PathLike[str]) -> LandscapeUNet:

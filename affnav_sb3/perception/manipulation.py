@@ -204,14 +204,25 @@ def checkpoint_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a checkpoint dict (weights-only unpickling: a checkpoint cannot run code)."""
+def read_checkpoint(path: str | os.PathLike[str], fmt: str, version: int, what: str) -> dict:
+    """A checkpoint dict of one format, with weights-only unpickling (a checkpoint cannot run
+    code); what every network's loader here uses.
+
+    :param fmt: the expected ``format`` entry; ``version``: the newest this code reads.
+    :param what: the network's name for the error, e.g. ``"tool-detector"``.
+    :raises ValueError: another file type or a newer version.
+    """
     payload = th.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a manipulation-classifier checkpoint")
-    if int(payload.get("version", 0)) > CHECKPOINT_VERSION:
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        raise ValueError(f"{path} is not a{'n' * (what[0] in 'aeiou')} {what} checkpoint")
+    if int(payload.get("version", 0)) > version:
         raise ValueError(f"{path}: checkpoint version {payload['version']} is newer than this code")
     return payload
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a manipulation-classifier (or generic encoder) checkpoint dict."""
+    return read_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "manipulation-classifier")
 
 
 def load_classifier(path: str | os.PathLike[str]) -> ManipulationClassifier:

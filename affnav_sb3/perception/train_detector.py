@@ -457,7 +457,7 @@ def main(argv: list[str] | None = None) -> Path:
         "key tools: "
         + ", ".join(f"{t} {v:.2f}" for t, v in metrics.get("key_tool_recall50", {}).items())
     )
-    print(f"wrote {args.out}, {report}" + ("" if args.out.with_suffix(".png").is_file() else ""))
+    print(f"wrote {args.out}, {report} and {args.out.with_suffix('.png')}")
     return args.out
 
 
