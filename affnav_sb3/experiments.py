@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from affnav_sb3.dataset.store import write_atomic
-from affnav_sb3.metrics import MANIPULATIONS, summarize
+from affnav_sb3.metrics import MANIPULATIONS, paired_test, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS
 
@@ -218,31 +218,6 @@ def _mean_sd_ci(values: list[float]) -> tuple[float, float, float]:
 def _cell(values: list[float]) -> str:
     m, sd, ci = _mean_sd_ci(values)
     return f"{m:.1f}" if np.isnan(sd) else f"{m:.1f} ± {sd:.1f} [±{ci:.1f}]"
-
-
-def paired_test(a: list[list[dict]], b: list[list[dict]], key: str = "success", seed: int = 0):
-    """Paired sign-flip permutation test of method A vs B on the same test episodes.
-
-    Per episode, each method's outcome is averaged over its seeds; the statistic is the mean
-    per-episode difference, and the p-value its two-sided permutation probability (10,000 sign
-    flips, seeded), which assumes nothing about the outcome distribution.
-    """
-
-    def per_episode(runs):
-        table: dict[int, list[float]] = {}
-        for recs in runs:
-            for r in recs:
-                table.setdefault(r["episode_id"], []).append(float(r[key]))
-        return {k: np.mean(v) for k, v in table.items()}
-
-    pa, pb = per_episode(a), per_episode(b)
-    ids = sorted(set(pa) & set(pb))
-    d = np.array([pa[k] - pb[k] for k in ids])
-    rng = np.random.default_rng(seed)
-    flips = rng.choice([-1.0, 1.0], size=(10_000, len(d)))
-    null = np.abs((flips * d).mean(axis=1))
-    p = float((np.sum(null >= abs(d.mean()) - 1e-12) + 1) / (len(null) + 1))
-    return float(d.mean()) * 100, p, len(ids)
 
 
 def write_tables(

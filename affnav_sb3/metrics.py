@@ -25,6 +25,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from affnav_sb3.planning.problem import MANIPULATIONS
 
 __all__ = [
@@ -293,3 +295,59 @@ def record_from_info(info: Mapping) -> dict:
         "episode_id": int(info["episode_id"]),
         "spl": float(info["spl"]),
     }
+
+
+def paired_test(a: list[list[dict]], b: list[list[dict]], key: str = "success", seed: int = 0):
+    """Paired sign-flip permutation test of method A vs B on the same test episodes.
+
+    Per episode, each method's outcome is averaged over its seeds; the statistic is the mean
+    per-episode difference, and the p-value its two-sided permutation probability (10,000 sign
+    flips, seeded), which assumes nothing about the outcome distribution.
+    """
+
+    def per_episode(runs):
+        table: dict[int, list[float]] = {}
+        for recs in runs:
+            for r in recs:
+                table.setdefault(r["episode_id"], []).append(float(r[key]))
+        return {k: np.mean(v) for k, v in table.items()}
+
+    pa, pb = per_episode(a), per_episode(b)
+    ids = sorted(set(pa) & set(pb))
+    d = np.array([pa[k] - pb[k] for k in ids])
+    rng = np.random.default_rng(seed)
+    flips = rng.choice([-1.0, 1.0], size=(10_000, len(d)))
+    null = np.abs((flips * d).mean(axis=1))
+    p = float((np.sum(null >= abs(d.mean()) - 1e-12) + 1) / (len(null) + 1))
+    return float(d.mean()) * 100, p, len(ids)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m affnav_sb3.metrics A.json B.json``: A − B, paired over shared episodes.
+
+    Each file is an ``evaluate --out`` ``results.json`` (its ``episodes``) or an experiments
+    run (``runs/<name>.json``, its sampled test records)."""
+    import argparse
+    import json
+    import sys
+
+    ap = argparse.ArgumentParser(description="Paired test of two evaluate results.json files.")
+    ap.add_argument("a", help="method A: evaluate's results.json or an experiments run JSON")
+    ap.add_argument("b", help="method B, on the same split")
+    args = ap.parse_args(argv)
+    runs = []
+    for path in (args.a, args.b):
+        try:
+            data = json.loads(open(path).read())
+        except (OSError, ValueError) as e:
+            sys.exit(f"error: {path}: {e}")
+        if "episodes" not in data and "test_sampled" not in data:
+            sys.exit(f"error: {path} has no episode records (episodes or test_sampled)")
+        runs.append(data.get("episodes", data.get("test_sampled")))
+    for key in ("success", "spl"):
+        diff, p, n = paired_test([runs[0]], [runs[1]], key)
+        print(f"{key}: A − B = {diff:+.1f} points over {n} shared episodes, p = {p:.4f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from affnav_sb3.experiments import main, paired_test
+from affnav_sb3.experiments import main
+from affnav_sb3.metrics import paired_test
 
 
 def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_path, capsys):

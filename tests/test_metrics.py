@@ -149,3 +149,18 @@ def test_paper_summary() -> None:
     assert ablation["manipulations"]["Heat"]["sr"] is None
     with pytest.raises(KeyError):
         paper_summary("nope")
+
+
+def test_paired_cli_compares_two_results_files(tmp_path, capsys):
+    import json
+
+    from affnav_sb3.metrics import main
+
+    eps = [{"episode_id": k, "success": float(k % 2), "spl": 0.5 * (k % 2)} for k in range(40)]
+    better = [{**e, "success": 1.0, "spl": 0.5} for e in eps]
+    for name, records in (("a", better), ("b", eps)):
+        (tmp_path / f"{name}.json").write_text(json.dumps({"episodes": records}))
+    main([str(tmp_path / "a.json"), str(tmp_path / "b.json")])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("success: A − B = +50.0 points over 40 shared episodes, p = 0.0")
+    assert out[1].startswith("spl: A − B = +25.0 points over 40")
