@@ -365,7 +365,8 @@ def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
     for man in MANIPULATIONS:
         band(ax, results.get("Ours(ALL)", []), f"sr_{man.lower()}", man)
     ax.set(xlabel="env steps", ylabel="val SR (%)", title="Fig. 5b: Ours(ALL) per manipulation")
-    ax.legend(fontsize=7)
+    if ax.lines:  # no Ours(ALL) run among the results: an empty figure, no legend
+        ax.legend(fontsize=7)
     fig.tight_layout()
     paths.append(out / "fig5b.png")
     fig.savefig(paths[-1], dpi=120)
