@@ -8,8 +8,9 @@ It prints, each against its target with PASS/FAIL where there is one:
 (a) the cache backend, ``gymnasium.make("AffNav/AffordanceNav-v0", dataset=..., split="train")``
     in this process, warm (every train scene's frame cache built and opened, and a warm-up
     loop run first). Target >= 20,000 steps/s. Its detections are the learned detector's stored
-    rows (the default); the same loop with ``detector="gt"`` (the cached ground-truth rows)
-    follows, and the learned / gt ratio, which says whether the learned detector costs speed.
+    rows (the default). The same loop with ``detector="gt"`` (the cached ground-truth rows) is
+    timed in 3 rounds interleaved with it, and the learned / gt ratio of the medians says
+    whether the learned detector costs speed.
 (b) the live backend, ``"AffNav/AffordanceNavLive-v0"`` at 64x64, as registered (every train
     scene; the backend keeps up to 32 scenes open), and, to separate
     render cost from scene building, restricted to 4 train scenes that stay open. Target
@@ -135,18 +136,24 @@ def main() -> None:
         f"  make + open {len(env.unwrapped.scene_names)} scene caches: "
         f"{time.perf_counter() - t0:.1f} s"
     )
-    run_single(env, args.warmup, args.seed + 1)
-    cache_rate = report_single(
-        CACHE_ID, args.steps, run_single(env, args.steps, args.seed), TARGET_CACHE
+    gt_env = make_cache_env(dataset, detector="gt")
+    # Both warm before either is timed: the BFS distances to targets are cached per process,
+    # so whichever ran first would pay for both.
+    for e in (env, gt_env):
+        run_single(e, args.warmup, args.seed + 1)
+    timings = {"learned": [], "gt": []}
+    for _ in range(3):  # interleaved rounds, medians reported
+        for name, e in (("learned", env), ("gt", gt_env)):
+            timings[name].append(run_single(e, args.steps, args.seed))
+    med = {k: sorted(v, key=lambda t: t[0])[1] for k, v in timings.items()}
+    cache_rate = report_single(CACHE_ID, args.steps, med["learned"], TARGET_CACHE)
+    gt_rate = report_single(f"{CACHE_ID}, detector='gt'", args.steps, med["gt"], None)
+    print(
+        f"  ratio learned / gt detections (medians of 3 interleaved rounds): "
+        f"{cache_rate / gt_rate:.2f}"
     )
     env.close()
-    env = make_cache_env(dataset, detector="gt")
-    run_single(env, args.warmup, args.seed + 1)
-    gt_rate = report_single(
-        f"{CACHE_ID}, detector='gt'", args.steps, run_single(env, args.steps, args.seed), None
-    )
-    env.close()
-    print(f"  ratio learned / gt detections: {cache_rate / gt_rate:.2f}")
+    gt_env.close()
 
     print("(b) live backend, 64x64")
 

@@ -118,7 +118,8 @@ class CacheBackend:
                         f"frame cache {paths[0]} does not match {p_sha.name}; delete "
                         f"{self.root} and rerun (frames are rebuilt lazily)"
                     )
-                _VERIFIED[key] = tuple(np.load(p, mmap_mode="r") for p in paths)
+                # Plain ndarray views of the maps: no np.memmap overhead on every frame read.
+                _VERIFIED[key] = tuple(np.load(p, mmap_mode="r").view(np.ndarray) for p in paths)
             self._open[name] = _VERIFIED[key]
         return self._open[name]
 

@@ -157,7 +157,8 @@ class LearnedDetections:
                         f"stored detections {path} are missing or do not match {sha.name}; "
                         f"delete {self.folder} and rerun the detector command"
                     )
-                _VERIFIED[str(path)] = np.load(path, mmap_mode="r")
+                # A plain ndarray view of the map: no np.memmap overhead on every row read.
+                _VERIFIED[str(path)] = np.load(path, mmap_mode="r").view(np.ndarray)
             self._scenes[scene] = _VERIFIED[str(path)]
         return np.array(self._scenes[scene][state])
 
