@@ -338,6 +338,18 @@ def _detector_record(kwargs: dict) -> dict:
     return {**kwargs, "sha256": checkpoint_sha(kwargs["detector_checkpoint"])}
 
 
+def _check_resumed_detector(run: Path, choice: str, dataset: Path) -> None:
+    """Refuse to resume a run with other detections than it was started with (runs from
+    before the option read the ground truth)."""
+    from affnav_sb3.envs.affordance_nav import detector_kwargs
+
+    started = yaml.safe_load((run / "config.yml").read_text()).get("detector", {"detector": "gt"})
+    started = {k: v for k, v in started.items() if k != "sha256"}
+    if detector_kwargs(choice, dataset) != started:
+        was = started.get("detector_checkpoint", started["detector"])
+        raise UsageError(f"--resume: {run} was started with --detector {was}; pass that")
+
+
 def _git_commit() -> str | None:
     import subprocess
 
@@ -569,13 +581,15 @@ def train(args: argparse.Namespace) -> dict:
     eval_kwargs = env_kwargs if args.eval_env_kwargs is None else parse_params(args.eval_env_kwargs)
     progress = _show_progress(args)
     dataset = Path(args.dataset or default_dataset())
-    detector = detector_setup(args.detector, dataset, progress)
-    env_kwargs = {"dataset": str(dataset), **env_kwargs, **detector}
-    eval_kwargs = {"dataset": str(dataset), **eval_kwargs, **detector}
     run = next_run_dir(args.log_folder, args.algo, args.env, args.resume)
     ckpt = latest_checkpoint(run) if args.resume else None
     if args.resume and ckpt is None:
         raise UsageError(f"--resume: {run} has no checkpoint to continue from")
+    if ckpt is not None:
+        _check_resumed_detector(run, args.detector, dataset)
+    detector = detector_setup(args.detector, dataset, progress)
+    env_kwargs = {"dataset": str(dataset), **env_kwargs, **detector}
+    eval_kwargs = {"dataset": str(dataset), **eval_kwargs, **detector}
     kwargs, extractor_record = extractor_setup(
         dataset,
         args.extractor,

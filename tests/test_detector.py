@@ -221,3 +221,31 @@ def test_a_retrained_checkpoint_without_rows_is_not_read(tiny_dataset, tmp_path)
     assert not detections_dir(tiny_dataset, other).exists()
     with pytest.raises(ValueError, match="no stored detections of .*new.pt"):
         gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, detector_checkpoint=other)
+
+
+def test_train_records_its_detector_and_evaluate_and_resume_follow_it(tiny_dataset, tmp_path):
+    import yaml
+
+    from affnav_sb3.dataset.learned_detections import checkpoint_sha
+    from affnav_sb3.evaluate import ModelAgent, evaluate
+    from affnav_sb3.models import UsageError
+    from affnav_sb3.train import build_parser, train
+
+    def run(logs: Path, *extra: str) -> Path:
+        argv = ["--algo", "a2c", "--extractor", "rgb", "--dataset", str(tiny_dataset)]
+        argv += ["--classifier", "none", "--encoder", "none", "--features", "live"]
+        argv += ["-n", "64", "--n-envs", "2", "--eval-freq", "-1", "--save-freq", "32"]
+        argv += ["-params", "n_steps:16", "--no-progress", "-f", str(logs), *extra]
+        return Path(train(build_parser().parse_args(argv))["run"])
+
+    gt, learned = run(tmp_path / "gt", "--detector", "gt"), run(tmp_path / "learned")
+    assert yaml.safe_load((gt / "config.yml").read_text())["detector"] == {"detector": "gt"}
+    record = yaml.safe_load((learned / "config.yml").read_text())["detector"]
+    assert record["detector"] == "learned"
+    assert record["sha256"] == checkpoint_sha(tiny_dataset / "detector.pt")
+    assert ModelAgent(gt / "final_model.zip").detector == {"detector": "gt"}
+    assert ModelAgent(learned / "final_model.zip").detector["detector"] == "learned"
+    res = evaluate(str(gt / "final_model.zip"), "val", tiny_dataset, episodes=2)
+    assert len(res["records"]) == 2
+    with pytest.raises(UsageError, match="was started with --detector gt; pass that"):
+        run(tmp_path / "gt", "--resume")  # the default, auto, is not what it started with
