@@ -63,6 +63,7 @@ def detections_dir(
 
 
 def train_hint(dataset: Path, checkpoint: Path) -> str:
+    """The command that trains ``checkpoint`` (or, when trained, stores its rows)."""
     return f"python -m affnav_sb3.perception.train_detector --dataset {dataset} --out {checkpoint}"
 
 
@@ -77,6 +78,7 @@ def write_detections(
     """Run ``detect`` over every cached frame of the dataset and store its rows (skipping the
     scenes already written), under a file lock so that parallel callers write each scene once.
 
+    :param dataset: the dataset folder.
     :param checkpoint: the detector's checkpoint file (its hash names the folder).
     :param tools: the detector's output rows; must be the dataset's tool list.
     :param detect: ``(B, 3, size, size) uint8 -> (B, n_tools, 5) float32`` rows.
@@ -91,9 +93,11 @@ def write_detections(
         )
     folder = detections_dir(root, checkpoint, size)
     folder.mkdir(parents=True, exist_ok=True)
-    manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
-    meta = {"tools": list(tools), "checkpoint_sha256": checkpoint_sha(checkpoint)}
-    meta["manifest_sha256"] = manifest
+    meta = {
+        "tools": list(tools),
+        "checkpoint_sha256": checkpoint_sha(checkpoint),
+        "manifest_sha256": hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest(),
+    }
     cache = CacheBackend(
         root, size, lambda r: detector_for_scene(r, data.tools), show_progress=progress
     )
