@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import fcntl
-import hashlib
 import logging
 import os
 import sys
@@ -50,7 +49,7 @@ def table_dir(dataset: str | os.PathLike[str], network: str, key: str, image_siz
     :param key: its ``network_key``.
     """
     root = Path(dataset).expanduser().resolve()
-    manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
+    manifest = sha256_file(root / "manifest.json")
     return cache_root(root) / "features" / f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
 
 

@@ -18,7 +18,6 @@ They live in the dataset folder beside ``detector.pt`` (76 MB for ``small``), no
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -58,7 +57,7 @@ def detections_dir(
 ) -> Path:
     """Where the rows of one (dataset version, checkpoint, frame size) live."""
     root = Path(dataset).expanduser().resolve()
-    manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
+    manifest = sha256_file(root / "manifest.json")
     return root / "detections" / f"{manifest[:16]}_{checkpoint_sha(checkpoint)[:16]}_{size}"
 
 
@@ -96,7 +95,7 @@ def write_detections(
     meta = {
         "tools": list(tools),
         "checkpoint_sha256": checkpoint_sha(checkpoint),
-        "manifest_sha256": hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest(),
+        "manifest_sha256": sha256_file(root / "manifest.json"),
     }
     cache = CacheBackend(
         root, size, lambda r: detector_for_scene(r, data.tools), show_progress=progress

@@ -123,18 +123,28 @@ class ToolDetector(nn.Module):
 
     @th.no_grad()
     def rows(self, x: th.Tensor, score_threshold: float = SCORE_THRESHOLD) -> th.Tensor:
-        """The env's detection rows ``(B, T, 5)``: per type the highest-confidence box
-        ``[confidence, x1, y1, x2, y2]`` (normalised), zeros below ``score_threshold``."""
-        heat, box = self(x)
+        """The env's detection rows ``(B, T, 5)`` of frames ``x``: see :meth:`decode_rows`."""
+        return self.decode_rows(*self(x), score_threshold)
+
+    @th.no_grad()
+    def detections(self, x: th.Tensor, k: int = TOP_K) -> list[tuple[np.ndarray, ...]]:
+        """The top-``k`` detections of frames ``x``: see :meth:`decode_detections`."""
+        return self.decode_detections(*self(x), k)
+
+    def decode_rows(
+        self, heat: th.Tensor, box: th.Tensor, score_threshold: float = SCORE_THRESHOLD
+    ) -> th.Tensor:
+        """Per type the highest-confidence box ``[confidence, x1, y1, x2, y2]`` (normalised),
+        zeros below ``score_threshold``: ``(B, T, 5)`` from the outputs of :meth:`forward`."""
         conf, cell = th.sigmoid(heat).flatten(2).max(-1)  # (B, T)
         rows = th.cat([conf[..., None], self._boxes_at(box, cell, heat.shape[-2:])], -1)
         return rows * (conf >= score_threshold)[..., None]
 
-    @th.no_grad()
-    def detections(self, x: th.Tensor, k: int = TOP_K) -> list[tuple[np.ndarray, ...]]:
+    def decode_detections(
+        self, heat: th.Tensor, box: th.Tensor, k: int = TOP_K
+    ) -> list[tuple[np.ndarray, ...]]:
         """Per image the top-``k`` local maxima of the heat maps (3×3), CenterNet's NMS-free
         decoding: ``(type rows (k,), scores (k,), normalised boxes (k, 4))``."""
-        heat, box = self(x)
         p = th.sigmoid(heat)
         p = p * (F.max_pool2d(p, 3, 1, 1) == p)
         bsz, t, h, w = p.shape
@@ -292,7 +302,10 @@ def row_metrics(pred: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
             "false_positive": (~present & said).sum(0) / n_absent,
             "corner_error_sd": np.sqrt(sq / (4 * hit.sum(0))),
             "n_present": n_present,
+            "n_absent": n_absent,
             "hits": hit.sum(0),
+            "false_positives": (~present & said).sum(0),
+            "squared_corner_error": sq,
         }
 
 

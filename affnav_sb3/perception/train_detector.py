@@ -14,7 +14,6 @@ the rows that are missing.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import logging
 import math
@@ -31,7 +30,7 @@ from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
 from affnav_sb3.dataset.learned_detections import write_detections
-from affnav_sb3.dataset.store import DatasetError, write_atomic
+from affnav_sb3.dataset.store import DatasetError, sha256_file, write_atomic
 from affnav_sb3.perception.detector import (
     IOU_THRESHOLDS,
     ToolDetector,
@@ -42,7 +41,12 @@ from affnav_sb3.perception.detector import (
     row_metrics,
     save_detector,
 )
-from affnav_sb3.perception.manipulation import _plain, load_classifier, save_atomic
+from affnav_sb3.perception.manipulation import (
+    _plain,
+    checkpoint_sha256,
+    load_classifier,
+    save_atomic,
+)
 
 log = logging.getLogger(__name__)
 DEFAULTS = {
@@ -54,10 +58,6 @@ DEFAULTS = {
 }
 FRAME_SIZE = 64
 WARMUP = 100
-
-
-def manifest_sha(dataset: Path) -> str:
-    return hashlib.sha256((Path(dataset) / "manifest.json").read_bytes()).hexdigest()
 
 
 class DetectionSet:
@@ -132,9 +132,9 @@ def predict(model: ToolDetector, frames: th.Tensor, batch: int = 256):
     model.eval()
     rows, dets = [], []
     for i in range(0, len(frames), batch):
-        x = frames[i : i + batch]
-        rows.append(model.rows(x).numpy())
-        dets.extend(model.detections(x))
+        heat, box = model(frames[i : i + batch])  # one forward for both decodings
+        rows.append(model.decode_rows(heat, box).numpy())
+        dets.extend(model.decode_detections(heat, box))
     model.train(was)
     return np.concatenate(rows), dets
 
@@ -158,8 +158,6 @@ def evaluate(model: ToolDetector, val: DetectionSet, key_tools: list[str]) -> di
         for k, t in enumerate(val.tools)
         if has[k]
     }
-    present = val.gt_rows[..., 0] > 0
-    said = rows[..., 0] > 0
     return {
         "map50": float(np.mean(ap[has, 0])),
         "map": float(np.mean(ap[has])),
@@ -168,13 +166,12 @@ def evaluate(model: ToolDetector, val: DetectionSet, key_tools: list[str]) -> di
         "key_tool_recall50": {t: per_type[t]["recall50"] for t in key_tools if t in per_type},
         # The whole-table rates of the env's rows, which the "noisy" detector can be set to.
         "rows": {
-            "miss_rate": float(1 - (present & said).sum() / max(present.sum(), 1)),
-            "false_positive_rate": float((~present & said).sum() / max((~present).sum(), 1)),
+            "miss_rate": float(1 - rowm["hits"].sum() / max(rowm["n_present"].sum(), 1)),
+            "false_positive_rate": float(
+                rowm["false_positives"].sum() / max(rowm["n_absent"].sum(), 1)
+            ),
             "corner_error_sd": float(
-                np.sqrt(
-                    np.nansum(rowm["corner_error_sd"] ** 2 * rowm["hits"])
-                    / max(rowm["hits"].sum(), 1)
-                )
+                np.sqrt(rowm["squared_corner_error"].sum() / max(4 * rowm["hits"].sum(), 1))
             ),
         },
         "val_frames": len(val),
@@ -302,7 +299,7 @@ def check_for_dataset(checkpoint: Path, dataset: Path) -> dict:
             f"{checkpoint} was trained for {len(payload['tools'])} tool types, {dataset} has "
             f"{len(data.tools)} (or another order); train one for it with --out NEW.pt"
         )
-    if payload.get("manifest_sha256") != manifest_sha(dataset):
+    if payload.get("manifest_sha256") != sha256_file(Path(dataset) / "manifest.json"):
         raise DatasetError(
             f"{checkpoint} was trained on another version of {dataset} (manifest SHA-256 "
             f"differs); train one for this version with --out NEW.pt"
@@ -403,7 +400,7 @@ def main(argv: list[str] | None = None) -> Path:
             metrics = payload["metrics"]
             model = load_detector(args.out)
         else:
-            manifest = manifest_sha(args.dataset)
+            manifest = sha256_file(args.dataset / "manifest.json")
             config = {
                 k: getattr(args, k)
                 for k in ("train_frames", "val_frames", "epochs", "batch_size", "lr", "seed")
@@ -413,9 +410,7 @@ def main(argv: list[str] | None = None) -> Path:
                 "min_pixels": DEFAULTS["min_pixels"],
             }
             config["manifest_sha256"] = manifest
-            config["backbone_sha256"] = (
-                hashlib.sha256(backbone.read_bytes()).hexdigest() if backbone else None
-            )
+            config["backbone_sha256"] = checkpoint_sha256(backbone) if backbone else None
             t0 = time.time()
             train_set = DetectionSet(
                 args.dataset, "train", args.train_frames, args.seed, config["min_pixels"]
