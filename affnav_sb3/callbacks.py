@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, summarize
+from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
 
 log = logging.getLogger(__name__)
@@ -67,13 +69,13 @@ class AffNavEvalCallback(BaseCallback):
         self._rollout: list[dict] = []
         path = self.run / "evaluations.npz"
         if path.is_file():  # resumed run: keep the curve
-            d = np.load(path)
+            d = load_evaluations(path)
             self.history = list(
                 zip(d["timesteps"].tolist(), d["success_rate"].tolist(), d["spl"].tolist())
             )
             for m in MANIPULATIONS:
                 key = f"sr_{m.lower()}"
-                saved = d[key].tolist() if key in d.files else []
+                saved = d[key].tolist() if key in d else []
                 self.per_manipulation[m] = saved + [float("nan")] * (len(self.history) - len(saved))
             if resume_step is not None:
                 keep = [h[0] <= resume_step for h in self.history]
@@ -196,6 +198,25 @@ class AtomicCheckpointCallback(BaseCallback):
     def save(self, model) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         save_atomic(model, self.folder / f"model_{model.num_timesteps}_steps.zip")
+
+
+def load_evaluations(path: Path) -> dict[str, np.ndarray]:
+    """A run's ``evaluations.npz``, checked: every array of the curve, of one length.
+
+    :raises UsageError: naming the file and the fix, when it does not parse.
+    """
+    try:
+        with np.load(path) as z:
+            d = {k: z[k] for k in z.files}
+        n = len(d["timesteps"])
+        if any(len(d[k]) != n for k in ("success_rate", "spl")):
+            raise ValueError("arrays of different lengths")
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        why = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UsageError(
+            f"{path} does not parse ({why}); delete it to resume without the val curve so far"
+        ) from None
+    return d
 
 
 def save_atomic(model, path: Path) -> None:

@@ -2,6 +2,10 @@
 
     python -m affnav_sb3.collect --preset small --out ~/.cache/affnav_sb3/small --workers 2
 
+Its last stage trains the learned tool detector that the env reads by default (``detector.pt``,
+on the generic encoder ``visual_encoder.pt``), so that ``gym.make("AffNav/AffordanceNav-v0",
+dataset=DIR)`` works on the finished folder; ``--no-detector`` skips it.
+
 An interrupted build continues with ``--resume``: complete scenes (their hash checks) are kept,
 and the result equals an uninterrupted build byte for byte. A folder built with another preset,
 seed or generator version is refused, never mixed in.
@@ -23,17 +27,21 @@ from tqdm import tqdm
 
 from affnav_sb3.dataset import store
 from affnav_sb3.dataset.affordances import candidate_affordances
-from affnav_sb3.dataset.episodes import fixed_episodes
+from affnav_sb3.dataset.episodes import EPISODES_VERSION, composition, fixed_episodes
 from affnav_sb3.dataset.frames import render_frames
 from affnav_sb3.planning import MANIPULATIONS
 from affnav_sb3.world.catalog import tool_type_names
 from affnav_sb3.world.floorplans import GENERATOR_VERSION, floorplan_names
 
-# Floorplans per room type and split, variants per floorplan, episodes per fixed split.
+# Floorplans per room type and split, variants per floorplan, episodes per fixed split (split
+# equally over the manipulations: 1500 gives 300 each, a standard error of at most 2.9 SR points
+# per manipulation). `bench` is AI2-THOR's floorplan split with one variant per floorplan: the
+# paper's scenes at a fifth of `full`'s cost.
 PRESETS = {
     "tiny": {"floorplans": {"train": 1, "val": 1, "test": 1}, "variants": 1, "episodes": 60},
     "small": {"floorplans": {"train": 3, "val": 1, "test": 1}, "variants": 2, "episodes": 1000},
-    "full": {"floorplans": {"train": 20, "val": 5, "test": 5}, "variants": 5, "episodes": 1000},
+    "bench": {"floorplans": {"train": 20, "val": 5, "test": 5}, "variants": 1, "episodes": 1500},
+    "full": {"floorplans": {"train": 20, "val": 5, "test": 5}, "variants": 5, "episodes": 1500},
 }
 log = logging.getLogger(__name__)
 DEFAULT_ROOT = store.DEFAULT_ROOT
@@ -313,12 +321,14 @@ def collect(
     )
     build_graph(train, affordances, pairs).save(out / "graph.json")
     n_eps = PRESETS[preset]["episodes"]
+    episodes = {}
     for k, split in enumerate(("val", "test")):
         scenes = [r for r in records if r["split"] == split]
         eps = fixed_episodes(scenes, affordances, n_eps, seed=seed * 100 + k + 1)
         store.write_atomic(
             out / "episodes" / f"{split}.jsonl", "".join(store.dumps(e) + "\n" for e in eps)
         )
+        episodes[split] = composition(eps)
     manifest = store.write_manifest(
         out,
         {
@@ -327,6 +337,8 @@ def collect(
             "generator_version": GENERATOR_VERSION,
             "scenes": names,
             "n_affordances": len(affordances),
+            "episodes_version": EPISODES_VERSION,
+            "episodes": episodes,
         },
     )
     summary = _summary(
@@ -336,6 +348,50 @@ def collect(
         print(summary["table"])
     summary["manifest"] = manifest
     return summary
+
+
+#: Extra ``train_detector`` flags of the detector stage (the tests make it small; ``--backbone``
+#: among them skips the encoder).
+DETECTOR_FLAGS: list[str] = []
+#: The generic encoder's checkpoint in a dataset: the detector's backbone, as ``train`` names it.
+ENCODER_CHECKPOINT = "visual_encoder.pt"
+
+
+def train_dataset_detector(out: Path, progress: bool = True) -> Path:
+    """The dataset's last stage: the learned tool detector that the env reads by default
+    (``detector="learned"``), and its rows for every frame.
+
+    It runs what ``python -m affnav_sb3.train`` would run on first use, under the same locks:
+    the generic encoder (the detector's backbone), then the detector, each only if its
+    checkpoint is missing. So ``train`` finds both trained, and a rerun only stores missing rows.
+
+    :param out: the dataset folder.
+    :param progress: show the trainers' progress bars.
+    :return: the detector checkpoint.
+    """
+    import fcntl
+
+    from affnav_sb3.dataset.learned_detections import CHECKPOINT
+    from affnav_sb3.perception import train_detector, train_encoder
+
+    out = Path(out).expanduser()
+    flags = [] if progress else ["--no-progress"]
+    ckpt = out / CHECKPOINT
+    argv = ["--dataset", str(out), "--out", str(ckpt), *DETECTOR_FLAGS]
+    if "--backbone" not in DETECTOR_FLAGS:
+        enc = out / ENCODER_CHECKPOINT
+        with open(enc.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # the lock train takes: each network trains once
+            if not enc.is_file():
+                log.info("collect: training the generic encoder (the detector's backbone)")
+                train_encoder.main(["--dataset", str(out), "--out", str(enc), *flags])
+        argv += ["--backbone", str(enc.resolve())]
+    with open(ckpt.with_name(ckpt.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not ckpt.is_file():
+            log.info("collect: training the tool detector that the env reads by default")
+        train_detector.main(argv + flags)
+    return ckpt
 
 
 def _run(todo, workers: int, ray_address: str | None):
@@ -429,7 +485,15 @@ def main(argv: list[str] | None = None) -> None:
         help="also pre-render the frame cache of every scene at these image sizes "
         "(default 64); otherwise the env renders it lazily",
     )
+    ap.add_argument(
+        "--no-detector",
+        action="store_true",
+        help="skip the last stage, which trains the learned tool detector that the env reads "
+        "by default (DIR/detector.pt, with the generic encoder as its backbone: most of the "
+        "build time); the env then needs detector='gt' or 'noisy' until it is trained",
+    )
     args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
     out = args.out or DEFAULT_ROOT / args.preset
     try:
         # Everything is checked before the build, which takes minutes to hours.
@@ -437,10 +501,13 @@ def main(argv: list[str] | None = None) -> None:
         collect(args.preset, out, args.workers, args.resume, args.seed, args.ray)
         if args.frames is not None:
             render_frames(out, args.frames or [64])
+        if not args.no_detector:
+            train_dataset_detector(out)
     except (UsageError, store.DatasetError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
-    print(f"dataset written to {out}")
+    with_detector = "" if args.no_detector else f", with its tool detector {out / 'detector.pt'}"
+    print(f"dataset written to {out}{with_detector}")
 
 
 if __name__ == "__main__":

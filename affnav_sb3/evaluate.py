@@ -20,7 +20,8 @@ from affnav_sb3.agents import AGENTS, make_agent
 from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.envs.affordance_nav import detector_kwargs
 from affnav_sb3.metrics import format_tables, record_from_info, summarize
-from affnav_sb3.models import UsageError
+from affnav_sb3.models import UsageError, dataset_identity
+from affnav_sb3.resolve import relocate_detector
 from affnav_sb3.rollout import EVAL_ENVS, model_predictor, run_fixed_episodes
 
 
@@ -109,6 +110,24 @@ def run_episodes(
     return records
 
 
+def add_identity(records: list[dict], episodes: list[dict]) -> None:
+    """Give each record its episode's start state and floorplan, so that results can be paired
+    by what the episode is (scene, affordance, start), not only by its id, and clustered by
+    floorplan."""
+    by_id = {ep["episode_id"]: ep for ep in episodes}
+    for r in records:
+        ep = by_id[r["episode_id"]]
+        r["start"], r["floorplan"] = list(ep["start"]), ep["floorplan"]
+
+
+def check_out(out: Path) -> None:
+    """:raises UsageError: when ``out`` exists and is not a folder."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(
+            f"--out {out} is a file; give a folder for results.json, tables.md and the GIFs"
+        )
+
+
 def evaluate(
     agent_name: str,
     split: str = "test",
@@ -151,6 +170,9 @@ def evaluate(
         det = detector_kwargs(detector, dataset)
     else:
         det = agent.detector if is_model else {"detector": "gt"}
+        if is_model:  # by its SHA-256 in this dataset, which may have moved since training
+            sha = (getattr(agent.model, "affnav", None) or {}).get("detector_sha256")
+            det = relocate_detector(det, Path(dataset), sha)
 
     def make() -> gym.Env:
         return gym.make(
@@ -170,6 +192,7 @@ def evaluate(
         else min(episodes, len(env.unwrapped.episodes))
     )
     if out is not None:
+        check_out(out)
         out.mkdir(parents=True, exist_ok=True)
     if isinstance(agent, ModelAgent) and not video:
         envs = [env] + [make() for _ in range(min(n_envs, n) - 1)]
@@ -179,19 +202,18 @@ def evaluate(
             e.close()
     else:
         records = run_episodes(agent, env, n, video, out)
+    add_identity(records, env.unwrapped.episodes)
     summary = summarize(records)
     tables = format_tables({agent_name: summary})
+    identity = dataset_identity(dataset)
     if out is not None:
-        write_atomic(
-            out / "results.json",
-            json.dumps(
-                {"agent": agent_name, "split": split, "summary": summary, "episodes": records},
-                indent=1,
-            ),
-        )
+        # The dataset's hash and the split: metrics pairs two results only when both agree.
+        result = {"agent": agent_name, "split": split, "dataset": identity}
+        result |= {"summary": summary, "episodes": records}
+        write_atomic(out / "results.json", json.dumps(result, indent=1))
         write_atomic(out / "tables.md", tables + "\n")
     env.close()
-    return {"summary": summary, "tables": tables, "records": records}
+    return {"summary": summary, "tables": tables, "records": records, "dataset": identity}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -228,6 +250,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.video and args.out is None:
         sys.exit("error: --video needs --out, the folder the GIFs are written to")
     try:
+        if args.out is not None:
+            check_out(args.out)  # before any episode runs
         res = evaluate(
             args.agent,
             args.split,

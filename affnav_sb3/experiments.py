@@ -12,6 +12,14 @@ checkpoint. Runs go one after another in this process, or as Ray tasks (``--ray 
 address; ``--workers N`` starts a local Ray with N CPUs). Then ``tables.md``, ``fig5a.png``,
 ``fig5b.png`` and ``fig6.png`` are written from the JSON files alone, so a later session can
 continue from what is committed.
+
+Every table reports ALL (macro), the paper's unweighted mean over the five manipulations, beside
+ALL (per episode), and likewise L≥5; RANDOM and ``forward`` are floor rows of every table
+(``forward`` runs once, ``runs/forward.json``: it has no training and no randomness). Paired tests
+against BASELINE give the per-episode p and the p clustered by scene and by floorplan side by
+side. With several ``--detectors``, Table D is our detector axis (not the paper's Table 4, which
+is its real-world experiment). A run JSON that does not parse, or lacks its summary or records,
+is set aside as ``<name>.json.corrupt`` and re-run.
 """
 
 from __future__ import annotations
@@ -25,14 +33,17 @@ import sys
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from affnav_sb3.dataset.store import write_atomic
-from affnav_sb3.metrics import MANIPULATIONS, paired_test, summarize
+from affnav_sb3.metrics import FLIPS, MANIPULATIONS, TABLE1_GROUPS, compare, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS
+
+if TYPE_CHECKING:
+    from affnav_sb3.spec import RunSpec
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +67,14 @@ TABLES = {
     2: ["RANDOM", "BASELINE", "OBJNAVIGATION", "INTEXP", "Ours(ALL)"],
     3: ["BASELINE", "Ours(GRAPH)", "Ours(AFFOR)", "Ours(ALL)"],
 }
+#: The floors a learned model must clear, a row of every table: RANDOM, and ``forward``
+#: (MoveAhead until blocked, then Done), which dense targets make a strong one.
+FLOORS = ("RANDOM", "forward")
+#: Floors that are reference agents of ``affnav_sb3.agents``: no training, deterministic, so one
+#: run (``runs/<name>.json``) serves every seed.
+FLOOR_AGENTS = {"forward": "forward"}
+#: The detector axis is ours; the paper's Table 4 is its real-world experiment.
+DETECTOR_TABLE = "Table D"
 #: The paper's numbers (AI2-THOR), labelled as such beside ours; data, with its source.
 PAPER = json.loads(resources.files("affnav_sb3").joinpath("data", "paper_tables.json").read_text())
 
@@ -75,6 +94,40 @@ class Protocol:
     frozen: str = "auto"  # --classifier/--encoder/--landscape: trained once per dataset
     features: str = "table"  # --features: offline tables (the speed) or live
     eval_envs: int = EVAL_ENVS  # test envs stepped together (sampled results depend on it)
+
+    def run_spec(
+        self, extractor: str, seed: int, dataset: Path, detector: str, threads: int = 2
+    ) -> RunSpec:
+        """The training spec of one run: A2C with the shipped settings and this budget.
+
+        :param extractor: ``--extractor`` (a value of :data:`MODELS`).
+        :param detector: ``--detector`` (a value of :data:`DETECTORS`).
+        """
+        # The run layer imports torch (about 2 s): loaded when a run is trained, so that
+        # --report and --help start without it.
+        from affnav_sb3.spec import make_spec
+
+        return make_spec(
+            algo="a2c",
+            params={"n_steps": self.n_steps} if self.n_steps else {},
+            n_envs=self.n_envs,
+            n_timesteps=self.steps,
+            extractor=extractor,
+            dataset=str(dataset),
+            seed=seed,
+            eval_freq=self.eval_freq,
+            eval_episodes=self.eval_episodes,
+            save_freq=self.eval_freq,
+            features=self.features,
+            num_threads=threads,
+            detector=detector,
+            classifier=self.frozen,
+            encoder=self.frozen,
+            landscape=self.frozen,
+            # fp32 whatever the CPU: the committed results (and their config hash, which this
+            # class's fields make) were trained in fp32.
+            dtype="fp32",
+        )
 
 
 PROTOCOLS = {
@@ -131,6 +184,8 @@ def _test_records(
 
     res = evaluate(str(agent), "test", dataset, n, None, 0, seed, greedy, n_envs)
     keep = ("episode_id", "manipulation", "success", "spl", "path_length", "shortest_path_length")
+    # What the episode is (for pairing) and where (for the tests clustered by scene).
+    keep += ("scene", "floorplan", "affordance", "start")
     return [{k: r[k] for k in keep} for r in res["records"]]
 
 
@@ -162,34 +217,32 @@ def run_one(
             "random", dataset, proto.test_episodes, False, seed, proto.eval_envs
         )
     else:
-        from affnav_sb3.train import build_parser, latest_checkpoint, train
+        from affnav_sb3.spec import spec_differences, stored_spec  # torch: see run_spec
+        from affnav_sb3.train import latest_checkpoint, run
 
         logs = out / "logs" / name
         run_dir = logs / "a2c" / "AffNav-AffordanceNav-v0_1"
-        argv = ["--algo", "a2c", "--extractor", extractor, "--dataset", str(dataset)]
-        argv += ["-f", str(logs), "-n", str(proto.steps), "--seed", str(seed)]
-        argv += ["--eval-freq", str(proto.eval_freq), "--eval-episodes", str(proto.eval_episodes)]
-        argv += ["--n-envs", str(proto.n_envs), "--save-freq", str(proto.eval_freq)]
-        argv += [] if progress else ["--no-progress"]
-        argv += ["--features", proto.features, "--num-threads", str(threads)]
-        argv += ["--detector", DETECTORS[detector]]
-        for net in ("classifier", "encoder", "landscape"):
-            argv += [f"--{net}", proto.frozen]
-        if proto.n_steps:
-            argv += ["-params", f"n_steps:{proto.n_steps}"]
+        spec = proto.run_spec(extractor, seed, dataset, DETECTORS[detector], threads)
         stamp = logs / "config_hash"
         stale = stamp.is_file() and stamp.read_text().strip() != chash
-        if run_dir.is_dir() and (stale or not stamp.is_file() or not latest_checkpoint(run_dir)):
+
+        def resumable() -> bool:  # a spec that --resume accepts (none: an older version's)
+            try:
+                return not spec_differences(stored_spec(run_dir / "config.yml"), spec)
+            except UsageError:
+                return False
+
+        if run_dir.is_dir() and (
+            stale or not stamp.is_file() or not latest_checkpoint(run_dir) or not resumable()
+        ):
             # Another protocol, dataset or version, or killed before its first checkpoint:
             # start again rather than resume someone else's training.
             import shutil
 
             shutil.rmtree(run_dir)
-        if run_dir.is_dir():
-            argv.append("--resume")
         logs.mkdir(parents=True, exist_ok=True)
         write_atomic(stamp, chash + "\n")
-        train(build_parser().parse_args(argv))
+        run(spec, logs, progress=progress, resume=run_dir.is_dir())
         result["frozen_sha256"] = frozen_checkpoints(run_dir)
         evals = np.load(run_dir / "evaluations.npz")
         result["curve"] = {k: evals[k].tolist() for k in evals.files}
@@ -215,9 +268,93 @@ def _mean_sd_ci(values: list[float]) -> tuple[float, float, float]:
     return float(a.mean()), sd, half
 
 
-def _cell(values: list[float]) -> str:
+def _cell(values: list[float | None]) -> str:
+    """``mean ± sd [±CI]`` in percent over runs; ``–`` when a run has no such episodes."""
+    if not values or any(v is None for v in values):
+        return "–"
     m, sd, ci = _mean_sd_ci(values)
     return f"{m:.1f}" if np.isnan(sd) else f"{m:.1f} ± {sd:.1f} [±{ci:.1f}]"
+
+
+def _summary(run: dict) -> dict:
+    """The run's summary, recomputed from its records so that runs written before a group (the
+    macro ALL of L≥5) existed still fill every column."""
+    return summarize(run["test_sampled"])
+
+
+def _stat_cells(rs: list[dict]) -> list[str]:
+    """Table 1's cells of one model: ALL and L≥5, each macro and per episode, SR and SPL."""
+    sums = [_summary(r) for r in rs]
+    return [_cell([s[g][k] for s in sums]) for _, g in TABLE1_GROUPS for k in ("sr", "spl")]
+
+
+def _table1_head(first: str = "model", extra: str = "") -> list[str]:
+    cols = [f"{label} {k}" for label, _ in TABLE1_GROUPS for k in ("SR", "SPL")]
+    head = f"| {first} | {extra}{' | '.join(cols)} | seeds |"
+    return [head, "|:--|" + (":--|" if extra else "") + "--:|" * (len(cols) + 1)]
+
+
+def _paper_row(name: str, row: list[float]) -> str:
+    """A paper row in Table 1's layout: its ALL and L≥5 are macro means, so the per-episode
+    columns are empty."""
+    cells = [f"{row[0]:.1f}", f"{row[1]:.1f}", "–", "–", f"{row[2]:.1f}", f"{row[3]:.1f}", "–", "–"]
+    return f"| paper: {name} | {' | '.join(cells)} | |"
+
+
+def _floor_rows(results: dict[str, list[dict]]) -> list[tuple[str, list[dict]]]:
+    return [(f"{m} (floor)", results[m]) for m in FLOORS if results.get(m)]
+
+
+def _n_seeds(m: str, rs: list[dict]) -> str:
+    return f"{len(rs)} (deterministic)" if m in FLOOR_AGENTS else str(len(rs))
+
+
+def _paired_lines(pairs: list[tuple[str, list[dict], list[dict]]]) -> list[str]:
+    """A Markdown table of paired tests against BASELINE: for SR and SPL, both ALLs, the
+    per-episode p and the p clustered by scene and by floorplan, side by side."""
+    rows, units = [], {}
+    for name, a, b in pairs:
+        for average in ("macro", "episode"):
+            for key, short in (("success", "SR"), ("spl", "SPL")):
+                try:
+                    c = compare(
+                        [r["test_sampled"] for r in a], [r["test_sampled"] for r in b], key, average
+                    )
+                except ValueError as e:  # e.g. runs on different episode files
+                    rows.append(f"| {name} | {short} | n/a: {e} | | | | |")
+                    continue
+                for t in c.clustered:
+                    units[t.unit] = t
+                ps = {t.unit: f"{t.p:.4f}" for t in c.clustered}
+                ci = "n/a" if c.ci is None else f"[{c.ci[0]:+.1f}, {c.ci[1]:+.1f}]"
+                what = f"{short}, ALL ({'macro' if average == 'macro' else 'per episode'})"
+                cells = [name, what, f"{c.diff:+.1f}", f"{c.p_episodes:.4f}"]
+                cells += [ps.get("scenes", "n/a"), ps.get("floorplans", "n/a"), ci]
+                rows.append(f"| {' | '.join(cells)} |")
+    if not rows:
+        return []
+    head = [
+        f"p ({u}, n={units[u].n})" if u in units else f"p ({u})" for u in ("scenes", "floorplans")
+    ]
+    lines = [
+        "| model − BASELINE | measure | A − B (points) | p (episodes) | "
+        f"{' | '.join(head)} | 95% CI, seeds × scenes |",
+        "|:--|:--|--:|--:|--:|--:|--:|",
+        *rows,
+        "",
+        "Sign-flip tests, two-sided. p (episodes) flips each episode's difference on its own "
+        f"({FLIPS:,} flips), as if the episodes were independent; p (scenes) and p (floorplans) "
+        "flip each cluster's summed difference as one (all 2^n flips up to 16 clusters), so they "
+        "hold however alike the episodes of one scene are. The CI is a percentile bootstrap over "
+        "scenes and each method's seeds (whole runs).",
+    ]
+    if units:
+        lines.append(
+            "Smallest attainable clustered p: "
+            + ", ".join(f"{t.p_min:.4f} with {t.n} {u}" for u, t in units.items())
+            + " (2 / 2^n): a clustered p at that value is as small as this test set allows."
+        )
+    return [*lines, ""]
 
 
 def write_tables(
@@ -229,102 +366,103 @@ def write_tables(
 ) -> Path:
     """``tables.md`` from the run JSON files: mean ± sd [95% CI half-width] over seeds.
 
-    :param results: method -> its runs (Tables 1-3).
-    :param by_detector: (method, detector) -> runs, for Table 4 (detections), when there is
-        more than one detector.
+    ALL and L≥5 print twice: "(macro)", the unweighted mean over the five manipulations (the
+    paper's definition, which its rows use), and "(per episode)". RANDOM and ``forward`` are
+    floor rows in every table.
+
+    :param results: method -> its runs (Tables 1-3); ``forward`` among them for its floor row.
+    :param by_detector: (method, detector) -> runs, for Table D (the detector axis), when there
+        is more than one detector.
     """
     lines = [f"# Tables (ours, {cmd})", "", "Cells: mean ± sd over seeds [± 95% CI half-width],"]
-    lines += ["sampled actions on the whole test file; paper rows are AI2-THOR's, labelled.", ""]
+    lines += ["sampled actions on the whole test file; paper rows are AI2-THOR's, labelled."]
+    lines += [
+        "ALL (macro) is the unweighted mean of the five manipulations' SR and SPL, as the "
+        "paper's ALL is (its Table 2 Average); ALL (per episode) is the mean over episodes. "
+        "L≥5 likewise. RANDOM and forward (MoveAhead until blocked, then Done) are the floors "
+        "a learned model must clear.",
+        "",
+    ]
 
     def runs(model):
         return results.get(model, [])
 
+    def body(models: list[str]) -> list[str]:
+        rows = [*_floor_rows(results), *((m, runs(m)) for m in models if m not in FLOORS)]
+        return [
+            f"| {name} | {' | '.join(_stat_cells(rs))} | {_n_seeds(name.split()[0], rs)} |"
+            for name, rs in rows
+            if rs
+        ]
+
+    paired = []
+    for t in (1, 3):
+        if t in tables:
+            paired += [m for m in TABLES[t] if m not in (*FLOORS, "BASELINE", *paired)]
     if 1 in tables:
-        lines += ["## Table 1", "", "| model | ALL SR | ALL SPL | L≥5 SR | L≥5 SPL | seeds |"]
-        lines += ["|:--|--:|--:|--:|--:|--:|"]
-        for m in TABLES[1]:
-            rs = runs(m)
-            if rs:
-                cells = [
-                    _cell([r["summary"][g][k] for r in rs])
-                    for g in ("all", "l_ge_5")
-                    for k in ("sr", "spl")
-                ]
-                lines.append(f"| {m} | {' | '.join(cells)} | {len(rs)} |")
-        for m in TABLES[1]:
-            row = PAPER["table1"][m]
-            lines.append(f"| paper: {m} | {' | '.join(f'{v:.1f}' for v in row)} | |")
+        lines += ["## Table 1", "", *_table1_head(), *body(TABLES[1])]
+        lines += [_paper_row(m, PAPER["table1"][m]) for m in TABLES[1]]
         lines.append("")
-        if runs("Ours(ALL)") and runs("BASELINE"):
-            for key in ("success", "spl"):
-                diff, p, n = paired_test(
-                    [r["test_sampled"] for r in runs("Ours(ALL)")],
-                    [r["test_sampled"] for r in runs("BASELINE")],
-                    key,
-                )
-                lines.append(
-                    f"Paired test, Ours(ALL) − BASELINE, {key}: {diff:+.1f} points over {n} "
-                    f"test episodes, p = {p:.4f} (sign-flip permutation, 10,000 flips)."
-                )
-            lines.append("")
     if 2 in tables:
-        head = " | ".join(f"{m} SR | {m} SPL" for m in MANIPULATIONS)
+        heads = (*MANIPULATIONS, "ALL (macro)", "ALL (per episode)")
+        head = " | ".join(f"{m} SR | {m} SPL" for m in heads)
         lines += ["## Table 2 (per manipulation, mean over seeds)", "", f"| model | {head} |"]
-        lines += ["|:--|" + "--:|" * (2 * len(MANIPULATIONS))]
-        for m in TABLES[2]:
-            rs = runs(m)
+        lines += ["|:--|" + "--:|" * (2 * len(heads))]
+        rows = [*_floor_rows(results), *((m, runs(m)) for m in TABLES[2] if m not in FLOORS)]
+        for name, rs in rows:
             if rs:
+                per_run = [
+                    [*(s["manipulations"][man] for man in MANIPULATIONS), s["average"], s["all"]]
+                    for s in map(_summary, rs)
+                ]
                 cells = []
-                for man in MANIPULATIONS:
+                for j in range(len(per_run[0])):
                     for k in ("sr", "spl"):
-                        vals = [r["summary"]["manipulations"][man][k] for r in rs]
-                        vals = [np.nan if v is None else v for v in vals]
-                        cells.append(f"{100 * np.mean(vals):.1f}")
-                lines.append(f"| {m} | {' | '.join(cells)} |")
+                        vals = [np.nan if g[j][k] is None else g[j][k] for g in per_run]
+                        mean = 100 * np.mean(vals)
+                        cells.append("–" if np.isnan(mean) else f"{mean:.1f}")
+                lines.append(f"| {name} | {' | '.join(cells)} |")
         for m in TABLES[2]:
-            row = PAPER["table2"][m]
-            lines.append(f"| paper: {m} | {' | '.join(f'{v:.1f}' for v in row)} |")
+            row = [*PAPER["table2"][m], *PAPER["table1"][m][:2]]
+            cells = [f"{v:.1f}" for v in row] + ["–", "–"]
+            lines.append(f"| paper: {m} | {' | '.join(cells)} |")
         lines.append("")
     if 3 in tables:
-        lines += ["## Table 3 (ablations)", "", "| model | SR | SPL | paper SR | paper SPL |"]
-        lines += ["|:--|--:|--:|--:|--:|"]
-        for m in TABLES[3]:
-            rs = runs(m)
-            if rs:
-                sr = _cell([r["summary"]["all"]["sr"] for r in rs])
-                spl = _cell([r["summary"]["all"]["spl"] for r in rs])
-                p = PAPER["table3"][m]
-                lines.append(f"| {m} | {sr} | {spl} | {p[0]:.1f} | {p[1]:.1f} |")
+        lines += ["## Table 3 (ablations)", "", *_table1_head(), *body(TABLES[3])]
+        lines += [_paper_row(m, PAPER["table3"][m]) for m in TABLES[3] if m in PAPER["table3"]]
         lines.append("")
+    pairs = [(m, runs(m), runs("BASELINE")) for m in paired if runs(m) and runs("BASELINE")]
+    if pairs:
+        lines += ["## Paired tests against BASELINE", "", *_paired_lines(pairs)]
     dets = sorted({d for (m, d) in by_detector or {} if m in DETECTION_READERS})
     if len(dets) > 1:
-        lines += ["## Table 4 (detections: how much of the gain is perception)", ""]
-        lines += ["| model | detections | ALL SR | ALL SPL | L≥5 SR | L≥5 SPL | seeds |"]
-        lines += ["|:--|:--|--:|--:|--:|--:|--:|"]
-        for (m, d), rs in sorted(
-            by_detector.items(), key=lambda kv: (list(MODELS).index(kv[0][0]), kv[0][1])
-        ):
-            if m in DETECTION_READERS or m == "BASELINE":
-                cells = [
-                    _cell([r["summary"][g][k] for r in rs])
-                    for g in ("all", "l_ge_5")
-                    for k in ("sr", "spl")
-                ]
+        lines += [f"## {DETECTOR_TABLE} (detections: how much of the gain is perception)", ""]
+        lines += [
+            "Not the paper's Table 4, which is its real-world two-phase experiment; this table is "
+            "ours: the methods that read tool detections, once per detector.",
+            "",
+        ]
+        lines += _table1_head(extra="detections | ")
+        floor = {m: rs for m, rs in results.items() if m in FLOORS}
+        for m, rs in floor.items():
+            if rs:
+                cells = " | ".join(_stat_cells(rs))
+                lines.append(f"| {m} (floor) | (reads none) | {cells} | {_n_seeds(m, rs)} |")
+        shown = [(m, d) for m, d in by_detector if m in DETECTION_READERS or m == "BASELINE"]
+        for m, d in sorted(shown, key=lambda md: (list(MODELS).index(md[0]), md[1])):
+            rs = by_detector[(m, d)]
+            if rs:
                 what = d if m in DETECTION_READERS else "(reads none)"
-                lines.append(f"| {m} | {what} | {' | '.join(cells)} | {len(rs)} |")
+                lines.append(f"| {m} | {what} | {' | '.join(_stat_cells(rs))} | {len(rs)} |")
         lines.append("")
         base = by_detector.get(("BASELINE", "gt"))
-        for d in dets:
-            ours = by_detector.get(("Ours(ALL)", d))
-            if ours and base:
-                diff, p, n = paired_test(
-                    [r["test_sampled"] for r in ours], [r["test_sampled"] for r in base]
-                )
-                lines.append(
-                    f"Paired test, Ours(ALL) with {d} detections − BASELINE, success: "
-                    f"{diff:+.1f} points over {n} test episodes, p = {p:.4f}."
-                )
-        lines.append("")
+        pairs = [
+            (f"{m} with {d} detections", by_detector[(m, d)], base)
+            for m in DETECTION_READERS
+            for d in dets
+            if base and by_detector.get((m, d))
+        ]
+        lines += _paired_lines(pairs)
     path = out / "tables.md"
     write_atomic(path, "\n".join(lines) + "\n")
     return path
@@ -454,6 +592,139 @@ def write_fig6(out: Path, dataset: Path, models: dict[str, Path | None], seed: i
     return path
 
 
+# ---------------------------------------------------------------------------- run files
+#: What each test record of a run JSON must hold for the run to be trusted.
+RUN_RECORD_KEYS = (
+    "episode_id",
+    "manipulation",
+    "success",
+    "spl",
+    "path_length",
+    "shortest_path_length",
+)
+
+
+def run_problem(path: Path) -> str | None:
+    """Why the run JSON at ``path`` cannot be trusted (truncated, corrupt, no ``summary`` or
+    no complete test records), or None when it can."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        return f"does not parse ({str(e).splitlines()[0]})"
+    if not isinstance(data, dict):
+        return f"is a JSON {type(data).__name__}, not a run"
+    missing = [k for k in ("config_hash", "summary", "test_sampled") if k not in data]
+    if missing:
+        return f"has no {', '.join(missing)}"
+    recs = data["test_sampled"]
+    if not isinstance(recs, list) or not recs:
+        return "has no test records (test_sampled)"
+    if not all(isinstance(r, dict) and all(k in r for k in RUN_RECORD_KEYS) for r in recs):
+        return f"has test records without {', '.join(RUN_RECORD_KEYS)}"
+    return None
+
+
+def set_aside(path: Path, report: bool = False) -> bool:
+    """Move an untrusted run JSON to ``<name>.json.corrupt``, with one log line that names it.
+
+    :param report: whether this is ``--report``, which re-runs nothing (the line says so).
+    :return: whether the file was set aside.
+    """
+    if not path.is_file():
+        return False
+    why = run_problem(path)
+    if why is None:
+        return False
+    dest = path.with_name(path.name + ".corrupt")
+    os.replace(path, dest)
+    fix = "run again without --report to re-run it" if report else "re-running it"
+    log.warning("%s %s; set aside as %s, %s", path, why, dest.name, fix)
+    return True
+
+
+def complete_run(path: Path, dataset: Path) -> dict:
+    """A run JSON made on ``dataset``, with what older runs lack added (and written back): the
+    dataset's SHA-256 and the split, which ``metrics`` pairs on, and each record's scene,
+    floorplan, affordance and start, for pairing and the tests clustered by scene. These are
+    read from the dataset's test file by episode id, only where every record's manipulation
+    and L agree with that episode.
+
+    :param path: a run JSON that :func:`run_one` (or :func:`floor_run`) returned for
+        ``dataset``: its config hash holds the dataset's manifest SHA-256.
+    """
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.models import dataset_identity
+
+    run = json.loads(path.read_text(encoding="utf-8"))
+    changed = "dataset" not in run
+    run.setdefault("dataset", dataset_identity(dataset))
+    run.setdefault("split", "test")
+    sets = [run[k] for k in ("test_sampled", "test_greedy") if isinstance(run.get(k), list)]
+    if any("scene" not in r for recs in sets for r in recs):
+        eps = {ep["episode_id"]: ep for ep in Dataset.load(dataset).episodes["test"]}
+
+        def agrees(r: dict) -> bool:
+            ep = eps.get(r["episode_id"])
+            return ep is not None and (ep["manipulation"], ep["shortest_path_length"]) == (
+                r["manipulation"],
+                r["shortest_path_length"],
+            )
+
+        if all(agrees(r) for recs in sets for r in recs):
+            for recs in sets:
+                for r in recs:
+                    ep = eps[r["episode_id"]]
+                    r.update({k: ep[k] for k in ("scene", "floorplan", "affordance", "start")})
+            changed = True
+        else:
+            log.warning(
+                "%s: its records do not match the test episodes of %s; the tests clustered by "
+                "scene skip it (re-run it)",
+                path,
+                dataset,
+            )
+    if changed:
+        write_atomic(path, json.dumps(run) + "\n")
+    return run
+
+
+def floor_run(agent: str, proto: Protocol, dataset: Path, out: Path) -> Path:
+    """Evaluate a floor agent of :data:`FLOOR_AGENTS` on the test file, once: it has no
+    training and no randomness. Writes ``runs/<agent>.json`` (skipped when its hash matches).
+
+    :return: the run JSON.
+    """
+    from affnav_sb3.models import dataset_identity
+
+    path = out / "runs" / f"{agent}.json"
+    key = {
+        "agent": agent,
+        "test_episodes": proto.test_episodes,
+        "manifest": dataset_identity(dataset)["manifest_sha256"],
+        "version": __import__("affnav_sb3").__version__,
+    }
+    chash = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    if path.is_file() and run_problem(path) is None:
+        if json.loads(path.read_text()).get("config_hash") == chash:
+            return path
+    recs = _test_records(FLOOR_AGENTS[agent], dataset, proto.test_episodes, False, 0, 1)
+    result = {"model": agent, "seed": 0, "config_hash": chash, "detector": "gt"}
+    result |= {"dataset": dataset_identity(dataset), "split": "test"}
+    result |= {"test_sampled": recs, "summary": summarize(recs)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(result) + "\n")
+    return path
+
+
+def _unique(flag: str, values: list[str]) -> list[str]:
+    """``values`` without repeats (a repeat would count one run file twice, as two seeds)."""
+    out = list(dict.fromkeys(values))
+    if len(out) < len(values):
+        twice = sorted({v for v in values if values.count(v) > 1})
+        log.warning("%s lists %s more than once; each runs once", flag, ", ".join(twice))
+    return out
+
+
 # ------------------------------------------------------------------------------------ CLI
 def _dataset_for(proto: Protocol, given: Path | None) -> Path:
     if given is not None:
@@ -479,7 +750,8 @@ def main(argv: list[str] | None = None) -> None:
         nargs="+",
         default=["learned"],
         help=f"detections of {', '.join(DETECTION_READERS)}, of {', '.join(DETECTORS)}; the "
-        "first fills Tables 1-3, all of them Table 4 (the other methods read none)",
+        "first fills Tables 1-3, all of them Table D, the detector axis (the other methods "
+        "read none)",
     )
     ap.add_argument("--dataset", type=Path, help="dataset folder (default: the protocol's preset)")
     ap.add_argument("--ray", metavar="ADDRESS", help="run each (model, seed) as a Ray task")
@@ -501,9 +773,15 @@ def main(argv: list[str] | None = None) -> None:
         bad = [t for t in args.tables if t not in TABLES]
         if bad:
             raise UsageError(f"unknown --tables {bad}; valid: 1, 2, 3")
-        models = args.models or sorted(
-            {m for t in args.tables for m in TABLES[t]}, key=list(MODELS).index
+        # RANDOM is a floor row of every table, so it runs whichever tables are asked for.
+        models = (
+            _unique("--models", args.models)
+            if args.models
+            else sorted(
+                {"RANDOM", *(m for t in args.tables for m in TABLES[t])}, key=list(MODELS).index
+            )
         )
+        args.detectors = _unique("--detectors", args.detectors)
         unknown = [m for m in models if m not in MODELS]
         if unknown:
             raise UsageError(f"unknown --models {unknown}; valid: {', '.join(MODELS)}")
@@ -515,6 +793,8 @@ def main(argv: list[str] | None = None) -> None:
         seeds = proto.seeds if args.seeds is None else args.seeds
         if seeds < 1 or args.workers < 1 or args.num_threads < 1:
             raise UsageError("--seeds, --workers and --num-threads must be >= 1")
+        if args.out.exists() and not args.out.is_dir():
+            raise UsageError(f"--out {args.out} is a file; give a folder for runs/ and tables.md")
         args.out.mkdir(parents=True, exist_ok=True)
         if not os.access(args.out, os.W_OK):
             raise UsageError(f"--out {args.out}: not writable")
@@ -525,8 +805,13 @@ def main(argv: list[str] | None = None) -> None:
             for m in models
             for d in (args.detectors if m in DETECTION_READERS else ["gt"])
         ]
+        done = {j: args.out / "runs" / f"{run_name(*j)}.json" for j in jobs}
+        floor_paths = {f: args.out / "runs" / f"{f}.json" for f in FLOOR_AGENTS}
+        for path in [*done.values(), *floor_paths.values()]:
+            set_aside(path, args.report)  # a damaged run is set aside and re-run, not trusted
+        # --report shows the floors that exist; a run evaluates them (no training: seconds).
+        floors = [f for f, path in floor_paths.items() if not args.report or path.is_file()]
         if args.report:
-            done = {j: args.out / "runs" / f"{run_name(*j)}.json" for j in jobs}
             jobs = [j for j in jobs if done[j].is_file()]
             paths = [done[j] for j in jobs]
             if not jobs:
@@ -555,8 +840,18 @@ def main(argv: list[str] | None = None) -> None:
                     run_one(m, s, proto, dataset, args.out, args.progress, args.num_threads, d)
                 )
         by_detector: dict[tuple[str, str], list[dict]] = {}
-        for (m, _, d), p in zip(jobs, paths, strict=True):
-            by_detector.setdefault((m, d), []).append(json.loads(Path(p).read_text()))
+        for (m, s, d), p in zip(jobs, paths, strict=True):
+            run = json.loads(Path(p).read_text())
+            # A run that run_one returned, or (--report) one with this dataset's config hash,
+            # was made on this dataset: record it, and its episodes' identity, where missing.
+            if not args.report or run.get("config_hash") == config_hash(m, s, proto, dataset, d):
+                run = complete_run(Path(p), dataset)
+            by_detector.setdefault((m, d), []).append(run)
+        for f in floors:
+            path = args.out / "runs" / f"{f}.json"
+            if not args.report:
+                path = floor_run(f, proto, dataset, args.out)
+            by_detector[(f, "gt")] = [json.loads(path.read_text())]
         # Tables 1-3 and the figures: each method with the first detector (or none it reads).
         results = {
             m: rs

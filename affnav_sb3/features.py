@@ -20,7 +20,7 @@ others wait and then read them.
 from __future__ import annotations
 
 import argparse
-import fcntl
+import errno
 import logging
 import os
 import sys
@@ -31,11 +31,17 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
-from affnav_sb3.atomic import atomic_path
+from affnav_sb3.atomic import atomic_path, build_lock, remove_temporaries
 from affnav_sb3.dataset.detections import detector_for_scene
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
-from affnav_sb3.dataset.store import DatasetError, cache_root, sha256_file, write_atomic
+from affnav_sb3.dataset.store import (
+    DatasetError,
+    derived_roots,
+    sha256_file,
+    write_atomic,
+)
+from affnav_sb3.progress_log import ProgressLog
 
 log = logging.getLogger(__name__)
 BATCH = 256
@@ -43,14 +49,23 @@ _VERIFIED: dict[str, np.ndarray] = {}
 
 
 def table_dir(dataset: str | os.PathLike[str], network: str, key: str, image_size: int) -> Path:
-    """Where the table of one (dataset version, frozen network, frame size) lives.
+    """Where the table of one (dataset version, frozen network, frame size) is built.
 
     :param network: the network's name in the extractor (``classifier``, ``encoder``, ...).
     :param key: its ``network_key``.
     """
+    return table_dirs(dataset, network, key, image_size)[0]
+
+
+def table_dirs(
+    dataset: str | os.PathLike[str], network: str, key: str, image_size: int
+) -> tuple[Path, ...]:
+    """Where that table is read from, first to last: :func:`table_dir`, then the read-only
+    dataset folder's own copy (see :func:`~affnav_sb3.dataset.store.derived_roots`)."""
     root = Path(dataset).expanduser().resolve()
     manifest = sha256_file(root / "manifest.json")
-    return cache_root(root) / "features" / f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
+    name = f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
+    return tuple(base / "features" / name for base in derived_roots(root))
 
 
 class FeatureTable:
@@ -80,7 +95,8 @@ class FeatureTable:
         self.extractor, self.size, self.progress = extractor, int(image_size), progress
         self.network = network
         self.key = extractor.network_key(network)
-        self.folder = table_dir(self.root, network, self.key, self.size)
+        self.folders = table_dirs(self.root, network, self.key, self.size)
+        self.folder = self.folders[0]
         self.names = list(self.data.manifest["scenes"])
         self.offsets = np.array([self.data.frame_offsets[n] for n in self.names] + [self.n_frames])
         self._scenes: dict[int, np.ndarray] = {}
@@ -111,29 +127,52 @@ class FeatureTable:
         """The rows of the ``k``-th scene (manifest order), built and checked on first use."""
         if k not in self._scenes:
             name = self.names[k]
-            path = self.folder / f"{name}.npy"
+            # A complete table (its sidecar is written last) is read without the lock, so a
+            # read-only dataset that holds its tables needs no lock file.
+            found = [f / f"{name}.npy" for f in self.folders if (f / f"{name}.sha256").is_file()]
+            path = found[0] if found else self.folder / f"{name}.npy"
             if str(path) not in _VERIFIED:
                 sha = path.with_suffix(".sha256")
-                self.folder.mkdir(parents=True, exist_ok=True)
-                with open(path.with_suffix(".lock"), "w") as lock:
-                    fcntl.flock(lock, fcntl.LOCK_EX)  # another builder waits, then reads it
-                    if not sha.is_file():
-                        self._build(name, path)
+                if not found:
+                    self._build_locked(name, path)
                 if sha.read_text().split() != [self.key, sha256_file(path)]:
                     raise DatasetError(
-                        f"feature table {path} does not match {sha.name}; delete {self.folder} "
-                        "and rerun (tables are rebuilt lazily)"
+                        f"feature table {path} does not match {sha.name}; delete "
+                        f"{path.parent} and rerun (tables are rebuilt lazily)"
                     )
                 _VERIFIED[str(path)] = np.load(path, mmap_mode="r")
             self._scenes[k] = _VERIFIED[str(path)]
         return self._scenes[k]
 
+    def _build_locked(self, name: str, path: Path) -> None:
+        """Build one scene's rows under its lock: another builder waits, then reads them."""
+        sha = path.with_suffix(".sha256")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            with build_lock(path.with_suffix(".lock")):
+                if not sha.is_file():
+                    # Holding the lock, no live writer of this scene exists: what is left is
+                    # a killed build's.
+                    n = remove_temporaries(path, sha)
+                    if n:
+                        log.info("removed %d temporaries of an interrupted build of %s", n, path)
+                    self._build(name, path)
+        except OSError as e:
+            if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
+                raise
+            raise DatasetError(
+                f"cannot write the feature table {path} ({e.strerror}); set AFFNAV_CACHE to a "
+                "writable folder"
+            ) from None
+
     def build_all(self, splits: tuple[str, ...] = ("train", "val", "test")) -> None:
         """Compute (or check) every scene of ``splits`` now, with a progress bar over scenes,
         so that training does not pause at each scene's first visit."""
         todo = [k for k, n in enumerate(self.names) if self.data.scenes[n]["split"] in splits]
+        stages = ProgressLog(f"{self.network} feature table", len(todo), log, unit="scene")
         for k in tqdm(todo, desc="frozen features", unit="scene", disable=not self.progress):
             self.scene(k)
+            stages.step(self.names[k])
 
     def _build(self, name: str, path: Path) -> None:
         cache = CacheBackend(self.root, self.size, lambda r: detector_for_scene(r, self.data.tools))

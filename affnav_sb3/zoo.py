@@ -1,45 +1,70 @@
 """Hyperparameters for rl_zoo3's ``-conf`` Python configs (``affnav_sb3.configs.a2c_omg`` in the
 package, ``zoo_configs/*_omg.py`` in a checkout).
 
-A YAML ``policy_kwargs`` string cannot name a custom extractor, so these add the OMG extractor,
-built by :func:`affnav_sb3.train.extractor_setup` exactly as ``python -m affnav_sb3.train`` builds
-it, to the shipped settings of ``affnav_sb3/configs/<algo>.yml``. The frozen networks follow
-``$AFFNAV_CLASSIFIER`` and ``$AFFNAV_ENCODER`` (``auto``, the default, trains each once per
-dataset; ``none`` leaves it untrained; or a checkpoint path), and the env's detections follow
-``$AFFNAV_DETECTOR`` (``train --detector``: ``auto``, ``gt``, ``noisy`` or a checkpoint).
+A YAML ``policy_kwargs`` string cannot name a custom extractor, so these build the same
+:class:`~affnav_sb3.spec.RunSpec` as ``python -m affnav_sb3.train`` with its defaults, resolve it
+(:func:`affnav_sb3.resolve.resolve`) and hand rl_zoo3 its hyperparameters with the extractor in
+``policy_kwargs``. The frozen networks follow ``$AFFNAV_CLASSIFIER`` and ``$AFFNAV_ENCODER``
+(``auto``, the default, trains each once per dataset; ``none`` leaves it untrained; or a
+checkpoint path), and the env's detections follow ``$AFFNAV_DETECTOR`` (``train --detector``:
+``auto``, ``gt``, ``noisy`` or a checkpoint). They are checked before anything is built.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
-import torch as th
+from affnav_sb3.models import UsageError
+from affnav_sb3.resolve import preflight, resolve
+from affnav_sb3.spec import ENV_ID, RunSpec, make_spec
+from affnav_sb3.train import env_kwargs_of, policy_of
+
+#: Environment variable -> the spec field it sets.
+ENV_VARS = {
+    "AFFNAV_CLASSIFIER": "classifier",
+    "AFFNAV_ENCODER": "encoder",
+    "AFFNAV_DETECTOR": "detector",
+}
+
+
+def zoo_spec(algo: str, environ: Mapping[str, str] = os.environ) -> RunSpec:
+    """The spec of an rl_zoo3 run: the shipped settings and the environment's choices.
+
+    :raises UsageError: naming the environment variable, before anything is trained or built.
+    """
+    choices = {field: environ.get(var, "auto") for var, field in ENV_VARS.items()}
+    try:
+        spec = make_spec(algo=algo, **choices)
+        preflight(spec)
+    except UsageError as e:
+        line = str(e).splitlines()[0]
+        for var, field in ENV_VARS.items():
+            line = line.replace(f"--{field} ", f"${var}=")
+        raise UsageError(line) from None
+    return spec
 
 
 def zoo_hyperparams(algo: str) -> dict:
     """``{env_id: hyperparams}`` for rl_zoo3, with the OMG extractor in ``policy_kwargs``."""
-    from affnav_sb3.collect import default_dataset
-    from affnav_sb3.train import ENV_ID, detector_setup, extractor_setup, load_hyperparams
-
-    dataset = default_dataset()
-    base = load_hyperparams(algo, ENV_ID, None)
-    base.pop("policy_kwargs", None)
-    policy_kwargs, _ = extractor_setup(
-        dataset,
-        classifier=os.environ.get("AFFNAV_CLASSIFIER", "auto"),
-        encoder=os.environ.get("AFFNAV_ENCODER", "auto"),
-    )
-    if algo == "a2c":  # the paper's Adam instead of SB3's default RMSprop
-        policy_kwargs.update(optimizer_class=th.optim.Adam, optimizer_kwargs={"eps": 1e-5})
+    try:
+        spec = zoo_spec(algo)
+    except UsageError as e:  # a config module: one line, not a traceback through rl_zoo3
+        raise SystemExit(f"error: {e}") from None
+    resolved = resolve(spec)
+    policy, policy_kwargs = policy_of(spec, resolved.extractor_kwargs)
+    if not isinstance(policy, str):  # rl_zoo3 records the policy by name: SB3's own
+        policy_kwargs.pop("bf16", None)
+    env_kwargs, _ = env_kwargs_of(spec, resolved)
     # rl_zoo3 builds the model itself; this callback gives it the offline frozen features.
-    callback = [{"affnav_sb3.features.FeatureTableCallback": {"dataset": str(dataset)}}]
+    callback = [{"affnav_sb3.features.FeatureTableCallback": {"dataset": str(resolved.dataset)}}]
     return {
         ENV_ID: {
-            **base,
-            "env_kwargs": {
-                "dataset": str(dataset),
-                **detector_setup(os.environ.get("AFFNAV_DETECTOR", "auto"), dataset),
-            },
+            **spec.hyperparams,
+            "n_envs": spec.n_envs,
+            "n_timesteps": spec.n_timesteps,
+            "policy": spec.policy,
+            "env_kwargs": env_kwargs,
             "policy_kwargs": policy_kwargs,
             "callback": callback,
         }

@@ -18,6 +18,9 @@ It prints, each against its target with PASS/FAIL where there is one:
 (c) SB3 ``make_vec_env`` with ``--n-envs`` cache-backend envs, ``DummyVecEnv`` vs
     ``SubprocVecEnv`` (``--start-method``), stepping a batch of random actions per
     ``vec_env.step``; steps/s counts single-env steps, and which one is faster.
+(d) the batched :class:`~affnav_sb3.envs.vector.AffordanceNavVecEnv` against ``DummyVecEnv``
+    at each of ``--vector-envs`` (12 32 64), in interleaved rounds: microseconds per env step.
+    Target <= 5 us per env step at 64 envs. ``--only-vector`` runs (d) alone.
 
 Actions are uniform over the 6 actions (Done included, so episodes last ~6 steps and resets
 are frequent); the time spent in ``reset`` is printed separately for (a) and (b). Seeded by
@@ -44,6 +47,7 @@ import affnav_sb3  # noqa: E402, F401  (registers the env ids)
 
 CACHE_ID, LIVE_ID = "AffNav/AffordanceNav-v0", "AffNav/AffordanceNavLive-v0"
 TARGET_CACHE, TARGET_LIVE = 20_000, 1_000
+TARGET_VECTOR_US = 5.0  # per env step, at 64 envs
 
 
 def verdict(value: float, target: float) -> str:
@@ -121,6 +125,9 @@ def main() -> None:
     ap.add_argument("--start-method", default="forkserver", help="SubprocVecEnv start method")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-vec", action="store_true", help="skip (c)")
+    ap.add_argument("--vector-envs", type=int, nargs="+", default=[12, 32, 64], help="(d)")
+    ap.add_argument("--only-vector", action="store_true", help="run (d) alone")
+    ap.add_argument("--vector-detector", default="learned", help="(d)'s detector: learned, gt")
     args = ap.parse_args()
     dataset = str(Path(args.dataset).expanduser())
     torch.set_num_threads(1)
@@ -129,6 +136,10 @@ def main() -> None:
         f"({os.cpu_count()} CPUs); OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}"
     )
 
+    if args.only_vector:
+        bench_vector(dataset, args.vector_envs, args.vec_steps, args.seed, args.vector_detector)
+        print(f"load average at end {os.getloadavg()[0]:.2f}")
+        return
     print("(a) cache backend, one process, warm")
     t0 = time.perf_counter()
     env = make_cache_env(dataset)
@@ -197,7 +208,45 @@ def main() -> None:
     best = max(rates, key=rates.__getitem__)
     other = min(rates, key=rates.__getitem__)
     print(f"  faster: {best} ({rates[best] / rates[other]:.2f}x {other})")
+    bench_vector(dataset, args.vector_envs, args.vec_steps, args.seed, args.vector_detector)
     print(f"load average at end {os.getloadavg()[0]:.2f}")
+
+
+def bench_vector(dataset: str, sizes: list[int], steps: int, seed: int, detector: str) -> None:
+    """(d): the batched vector env against DummyVecEnv, 3 interleaved rounds per size."""
+    from affnav_sb3.envs.vector import make_train_env
+
+    print(f"(d) AffordanceNavVecEnv against DummyVecEnv, {detector} detections, random actions")
+    kwargs = {"dataset": dataset, "split": "train", "detector": detector}
+    for n in sizes:
+        envs = {
+            "DummyVecEnv": make_vec_env(
+                make_cache_env,
+                n_envs=n,
+                seed=seed,
+                env_kwargs={"dataset": dataset, "detector": detector},
+                vec_env_cls=DummyVecEnv,
+            ),
+            "AffordanceNavVecEnv": make_train_env(CACHE_ID, n, seed, kwargs, vec_env="vector"),
+        }
+        warm_cache(envs["AffordanceNavVecEnv"].envs[0])
+        rates: dict[str, list[float]] = {k: [] for k in envs}
+        for _ in range(3):
+            for name, e in envs.items():
+                rates[name].append(run_vec(e, steps, seed))
+        med = {k: sorted(v)[1] for k, v in rates.items()}
+        us = 1e6 / med["AffordanceNavVecEnv"]
+        target = (
+            f"  target <= {TARGET_VECTOR_US} us  {'PASS' if us <= TARGET_VECTOR_US else 'FAIL'}"
+        )
+        print(
+            f"  {n} envs: DummyVecEnv {med['DummyVecEnv']:,.0f} steps/s "
+            f"({1e6 / med['DummyVecEnv']:.1f} us/step); AffordanceNavVecEnv "
+            f"{med['AffordanceNavVecEnv']:,.0f} steps/s ({us:.1f} us/step; "
+            f"{med['AffordanceNavVecEnv'] / med['DummyVecEnv']:.2f}x)" + (target if n == 64 else "")
+        )
+        for e in envs.values():
+            e.close()
 
 
 if __name__ == "__main__":

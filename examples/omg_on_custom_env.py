@@ -1,6 +1,6 @@
 """OMGExtractor on your own environment, with your own small graph (no AffNav dataset needed).
 
-    python examples/omg_on_custom_env.py [--steps 4000]
+    python examples/omg_on_custom_env.py [--steps 1000]
 
 The toy world is a corridor of stations. Each station holds one appliance; the agent is asked
 for an affordance such as ("Heat", "Bread") and must say Done at a station whose appliance
@@ -94,7 +94,11 @@ class StationCorridorEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
         super().reset(seed=seed)
         self._stations = self.np_random.integers(len(TOOLS), size=self.N_STATIONS)
-        self._jitter = self.np_random.random((self.N_STATIONS, 2))
+        # Boxes sit on a 3 x 3 grid of offsets, so the world has 4 x 9 distinct frames. The
+        # frozen ResNets run once per distinct frame (the extractor memoises their outputs by
+        # the frame's bytes), which keeps this example under a minute on 2 CPU cores; a
+        # real-valued jitter would run both ResNets on every step.
+        self._jitter = self.np_random.integers(3, size=(self.N_STATIONS, 2)) / 2
         affordable = sorted({a for t in self._stations for a in AFFORDS[TOOLS[t]]})
         m, g = affordable[self.np_random.integers(len(affordable))]
         self._goal = np.array([MANIPULATIONS.index(m), TARGETS.index(g)])
@@ -112,20 +116,24 @@ class StationCorridorEnv(gym.Env):
 
 
 def success_rate(model: A2C, episodes: int = 50, seed: int = 100) -> float:
-    env, wins = StationCorridorEnv(), 0
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done = truncated = False
-        while not (done or truncated):
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, done, truncated, info = env.step(int(action))
-        wins += bool(info.get("is_success", False))
-    return wins / episodes
+    """Greedy success rate over ``episodes`` seeded episodes, all stepped together: one batched
+    ``predict`` per step instead of one per episode and step (50x fewer network calls)."""
+    env = make_vec_env(StationCorridorEnv, n_envs=episodes, seed=seed)  # episode i: seed + i
+    obs = env.reset()
+    finished = np.zeros(episodes, bool)
+    wins = np.zeros(episodes, bool)
+    while not finished.all():
+        actions, _ = model.predict(obs, deterministic=True)
+        obs, _, dones, infos = env.step(actions)
+        for i in np.flatnonzero(dones & ~finished):  # only each env's first episode counts
+            finished[i], wins[i] = True, bool(infos[i].get("is_success", False))
+    env.close()
+    return float(wins.mean())
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--steps", type=int, default=1000)
     args = parser.parse_args()
     th.set_num_threads(2)
 
@@ -134,13 +142,13 @@ def main() -> None:
     env = make_vec_env(StationCorridorEnv, n_envs=8, seed=0)
     policy_kwargs = omg_policy_kwargs(graph, gcn_preset="cpu")  # + classifier_path="clf.pt"
     model = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=0)
+    untrained = success_rate(model)  # the same network before learning
     model.learn(args.steps)
     # -----------------------------------------------------------------------------------------
 
-    untrained = A2C("MultiInputPolicy", env, policy_kwargs=policy_kwargs, seed=0)
     print(f"graph |V|={graph.n_nodes}, features_dim={model.policy.features_extractor.features_dim}")
     print(
-        f"greedy success rate, 50 episodes: untrained {success_rate(untrained):.2f}, "
+        f"greedy success rate, 50 episodes: untrained {untrained:.2f}, "
         f"after {model.num_timesteps} steps {success_rate(model):.2f}"
     )
 

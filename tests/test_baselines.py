@@ -44,6 +44,8 @@ SMALL: dict[str, dict[str, Any]] = {
     "intexp": dict(landscape_dim=12, landscape_width=WIDTH, **COMMON),
 }
 KINDS = list(SMALL)
+#: A2C steps (lr 3e-3) after which each baseline has learned the toy task below (measured).
+LEARN_STEPS, LEARN_RATE = {"objnav": 1024, "intexp": 2048}, 3e-3
 
 
 def make_graph() -> OMGraph:
@@ -226,38 +228,55 @@ def test_extractors_share_the_generic_encoder_table(tmp_path: Path) -> None:
     assert intexp.network_key("encoder") == untrained.network_key("encoder")
 
 
+class ContractEnv(gym.Env):
+    """The AffNav observation contract. Done pays only for manipulation 0 (the affordance
+    entry, which every baseline reads), so a policy that learns says Done more often there."""
+
+    def __init__(self) -> None:
+        self.observation_space = contract_space()
+        self.action_space = spaces.Discrete(6)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        det = np.zeros((N_TOOLS, 5), np.float32)
+        if self.np_random.random() < 0.5:
+            det[0] = (0.9, 0.1, 0.1, 0.5, 0.4)
+        return {
+            "rgb": self.np_random.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8),
+            "affordance": np.array([self.np_random.integers(2) * 3, 0]),  # Heat or Put
+            "detections": det,
+            FRAME_KEY: np.array([self.np_random.integers(N_FRAMES)], np.float32),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._t, self._last = 0, self._obs()
+        return self._last, {}
+
+    def step(self, action: int):
+        self._t += 1
+        done = int(action) == 5
+        paid = self._last["affordance"][0] == 0
+        reward = (5.0 if paid else -1.0) if done else -0.01
+        self._last = self._obs()
+        return self._last, reward, done, self._t >= 20, {}
+
+
+def done_preference(model: A2C, n: int = 200) -> float:
+    """P(Done | manipulation 0) - P(Done | another) over fresh observations of the toy env."""
+    env = ContractEnv()
+    env.reset(seed=123)
+    raw = [env._obs() for _ in range(n)]
+    obs = {k: np.stack([o[k] for o in raw]) for k in raw[0]}
+    with th.no_grad():
+        dist = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0])
+    done = dist.distribution.probs[:, 5].numpy()
+    paid = obs["affordance"][:, 0] == 0
+    return float(done[paid].mean() - done[~paid].mean())
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_a2c_learns_saves_and_reloads_without_the_checkpoints(kind: str, tmp_path: Path) -> None:
-    class ContractEnv(gym.Env):
-        """The AffNav observation contract: reward for Done when tool 0 is seen."""
-
-        def __init__(self) -> None:
-            self.observation_space = contract_space()
-            self.action_space = spaces.Discrete(6)
-
-        def _obs(self) -> dict[str, np.ndarray]:
-            det = np.zeros((N_TOOLS, 5), np.float32)
-            if self.np_random.random() < 0.5:
-                det[0] = (0.9, 0.1, 0.1, 0.5, 0.4)
-            return {
-                "rgb": self.np_random.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8),
-                "affordance": np.array([self.np_random.integers(5), 0]),
-                "detections": det,
-                FRAME_KEY: np.array([self.np_random.integers(N_FRAMES)], np.float32),
-            }
-
-        def reset(self, *, seed: int | None = None, options: dict | None = None):
-            super().reset(seed=seed)
-            self._t, self._last = 0, self._obs()
-            return self._last, {}
-
-        def step(self, action: int):
-            self._t += 1
-            done = int(action) == 5
-            seen = self._last["detections"][0, 0] > 0
-            reward = (5.0 if seen else -1.0) if done else -0.01
-            self._last = self._obs()
-            return self._last, reward, done, self._t >= 20, {}
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     paths = {"encoder_path": encoder_checkpoint(tmp_path / "enc.pt")}
     if kind == "intexp":
@@ -268,14 +287,22 @@ def test_a2c_learns_saves_and_reloads_without_the_checkpoints(kind: str, tmp_pat
     assert all(isinstance(fx[k], dict) and "sha256" in fx[k] for k in paths)  # specs, not paths
     th.manual_seed(0)
     model = A2C(
-        "MultiInputPolicy", ContractEnv(), n_steps=8, seed=0, device="cpu", policy_kwargs=kwargs
+        "MultiInputPolicy",
+        DummyVecEnv([ContractEnv] * 4),
+        n_steps=8,
+        seed=0,
+        device="cpu",
+        learning_rate=LEARN_RATE,
+        policy_kwargs=kwargs,
     )
     ext = model.policy.features_extractor
     trainable, frozen = trainable_and_frozen(ext)
     before = {k: p.detach().clone() for k, p in {**trainable, **frozen}.items()}
-    model.learn(64)
-    assert model.num_timesteps == 64
-    assert any(not th.equal(before[k], p) for k, p in trainable.items())  # it learned
+    # Untrained, Done is as likely for either manipulation; learned, far likelier where it pays.
+    assert abs(done_preference(model)) < 0.02
+    model.learn(LEARN_STEPS[kind])
+    assert model.num_timesteps == LEARN_STEPS[kind]
+    assert done_preference(model) > 0.25  # it learned the task
     assert all(th.equal(before[k], p) for k, p in frozen.items())  # the frozen nets did not
     space = model.observation_space
     space.seed(1)

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
-import time
 
 import pytest
 
@@ -37,22 +34,68 @@ def test_unknown_affordance_names_close_matches():
     assert len(candidate_affordances()) >= 150
 
 
-def test_interrupted_build_resumes_to_identical_dataset(tiny_dataset, tmp_path):
-    out = tmp_path / "tiny"
-    code = f"from affnav_sb3.collect import collect; collect('tiny', {str(out)!r}, quiet=True)"
-    proc = subprocess.Popen([sys.executable, "-c", code])
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list((out / "scenes").glob("*/DONE"))) < 3:
-        time.sleep(0.2)
-    proc.kill()
-    proc.wait()
-    assert not (out / "manifest.json").exists()
-    # Leave a half-written scene behind, as a crash would.
-    broken = out / "scenes" / "FloorPlan401_0"
-    broken.mkdir(parents=True, exist_ok=True)
-    (broken / "scene.json").write_text('{"trunc')
+def _dataset_copy(tiny_dataset, out):
+    """The fixture's dataset files only: what collect writes (no frames, networks or rows)."""
+    keep = ("scenes", "episodes", "manifest.json", "affordances.json", "graph.json")
+    out.mkdir()
+    for name in keep + (store.BUILD_SETTINGS,):
+        src = tiny_dataset / name
+        if src.is_dir():
+            shutil.copytree(src, out / name)
+        elif src.exists():
+            shutil.copy2(src, out / name)
+    return out
+
+
+def _scene_stats(root):
+    """Each finished scene's files: bytes, inode and mtime (a rewrite changes the last two)."""
+    return {
+        p.relative_to(root): (p.read_bytes(), p.stat().st_ino, p.stat().st_mtime_ns)
+        for p in sorted((root / "scenes").glob("*/*"))
+        if (p.parent / "DONE").is_file()
+    }
+
+
+@pytest.fixture
+def mined(monkeypatch):
+    """The scenes that collect mines (rather than keeps), in order."""
+    import affnav_sb3.collect as collect_mod
+
+    names, real = [], collect_mod.mine_scene
+
+    def mine_scene(task):
+        names.append(f"{task[0]}_{task[1]}")
+        return real(task)
+
+    monkeypatch.setattr(collect_mod, "mine_scene", mine_scene)
+    return names
+
+
+def test_interrupted_build_resumes_to_identical_dataset(tiny_dataset, tmp_path, mined):
+    # What a build killed mid-way leaves: no manifest, finished scenes, one not started and one
+    # half-written (its scene.json truncated, no DONE). The two smallest, to mine them quickly.
+    out = _dataset_copy(tiny_dataset, tmp_path / "tiny")
+    (out / "manifest.json").unlink()
+    names = sorted(
+        (p.name for p in (out / "scenes").iterdir()),
+        key=lambda n: (out / "scenes" / n / "scene.json").stat().st_size,
+    )
+    gone, broken = names[:1], names[1]
+    for n in gone:
+        shutil.rmtree(out / "scenes" / n)
+    (out / "scenes" / broken / "DONE").unlink()
+    scene = out / "scenes" / broken / "scene.json"
+    scene.write_bytes(scene.read_bytes()[: len(scene.read_bytes()) // 2])
+    finished = _scene_stats(out)
+    assert len({p.parts[1] for p in finished}) == len(names) - 2 >= 1
     collect("tiny", out, workers=1, resume=True, quiet=True)
+    assert sorted(mined) == sorted([*gone, broken])  # only the incomplete scenes were rebuilt
+    after = _scene_stats(out)
+    assert {p: after[p] for p in finished} == finished  # finished scenes were not rewritten
     assert (out / "manifest.json").read_bytes() == (tiny_dataset / "manifest.json").read_bytes()
+    for n in [*gone, broken]:
+        src = tiny_dataset / "scenes" / n / "scene.json"
+        assert (out / "scenes" / n / "scene.json").read_bytes() == src.read_bytes()
 
 
 def test_not_empty_without_resume(tiny_dataset):
@@ -60,11 +103,14 @@ def test_not_empty_without_resume(tiny_dataset):
         collect("tiny", tiny_dataset, quiet=True)
 
 
-def test_resume_of_a_complete_build_changes_nothing(tiny_dataset, tmp_path):
-    copy = tmp_path / "copy"
-    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("frames"))
+def test_resume_of_a_complete_build_changes_nothing(tiny_dataset, tmp_path, mined):
+    copy = _dataset_copy(tiny_dataset, tmp_path / "copy")
     before = {p.name: p.read_bytes() for p in copy.glob("*.json")}
+    scenes = _scene_stats(copy)
+    assert len(scenes) == 2 * len(store.load_manifest(copy)["scenes"])  # scene.json and DONE
     collect("tiny", copy, resume=True, quiet=True)
+    assert mined == []  # every scene was complete: none is mined again
+    assert _scene_stats(copy) == scenes  # nor rewritten
     assert {p.name: p.read_bytes() for p in copy.glob("*.json")} == before
     # A stray file, such as the classifier that training writes into the dataset, stays out of
     # the manifest: retraining it must not make the dataset count as corrupt.
@@ -76,7 +122,9 @@ def test_resume_of_a_complete_build_changes_nothing(tiny_dataset, tmp_path):
 
 
 def test_unknown_preset():
-    with pytest.raises(ValueError, match="tiny, small, full"):
+    from affnav_sb3.collect import PRESETS
+
+    with pytest.raises(ValueError, match=f"valid presets: {', '.join(PRESETS)}$"):
         preset_scenes("huge")
 
 
@@ -167,8 +215,13 @@ def test_stove_without_pan_does_not_afford_heat_bread():
 
 def test_ray_runs_the_same_per_scene_task():
     pytest.importorskip("ray")
+    import ray
+
     from affnav_sb3.collect import _run, mine_scene
 
     task = ("FloorPlan401", 0, "train")
-    (via_ray,) = list(_run([task], 1, "local"))
+    try:
+        (via_ray,) = list(_run([task], 1, "local"))
+    finally:
+        ray.shutdown()  # else its workers hold the cores for the rest of the session
     assert via_ray["record"] == mine_scene(task)["record"]

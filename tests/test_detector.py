@@ -166,10 +166,16 @@ def test_bad_checkpoints_get_one_line(change, message, tiny_dataset, tmp_path):
             LearnedDetections(Dataset.load(tiny_dataset), path)
         return
     _retagged(tiny_dataset / "detector.pt", path, **change)
-    out = _run_cli(_cli(tiny_dataset, path))
-    assert out.returncode != 0 and "Traceback" not in out.stderr
-    assert message in out.stderr.strip().splitlines()[-1]
-    assert str(path) in out.stderr.strip().splitlines()[-1]
+    if "tools" in change:  # one case as users meet it: a fresh interpreter, no traceback
+        out = _run_cli(_cli(tiny_dataset, path))
+        assert out.returncode != 0 and "Traceback" not in out.stderr
+        line = out.stderr.strip().splitlines()[-1]
+    else:  # the others in this process (any exception but the exit fails the test)
+        with pytest.raises(SystemExit) as e:
+            train_detector.main(_cli(tiny_dataset, path))
+        line = str(e.value.code)
+    assert line.startswith("error: ") and "\n" not in line
+    assert message in line and str(path) in line
 
 
 def test_stored_rows_are_the_detectors_output_on_each_frame(tiny_dataset):
@@ -186,6 +192,15 @@ def test_stored_rows_are_the_detectors_output_on_each_frame(tiny_dataset):
         rows = model.rows(th.from_numpy(np.array(rgb[start : start + BATCH])))
         assert np.array_equal(obs["rgb"], rgb[env.state])
         np.testing.assert_allclose(obs["detections"], rows[env.state - start].numpy(), atol=1e-6)
+        # Real rows, not zeros that would match a recomputation that also gives zeros: some tool
+        # type is reported, each reported row with a box of positive size.
+        det = obs["detections"]
+        seen = det[:, 0] > 0
+        assert (
+            seen.any()
+            and (det[seen, 3] > det[seen, 1]).all()
+            and (det[seen, 4] > det[seen, 2]).all()
+        )
         obs, *_ = env.step(env.action_space.sample())
 
 

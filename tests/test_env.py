@@ -82,7 +82,20 @@ def test_same_seed_same_rollout_and_pickle(tiny_dataset):
     assert play(d) == play(b.unwrapped)
 
 
-def test_cache_and_live_backends_are_pixel_identical(tiny_dataset):
+_LIVE_IN_A_FRESH_PROCESS = """
+import sys, numpy as np, gymnasium as gym, affnav_sb3
+dataset, states, out = sys.argv[1], [int(s) for s in sys.argv[2].split(",")], sys.argv[3]
+live = gym.make("AffNav/AffordanceNavLive-v0", dataset=dataset, split="test").unwrapped
+live.reset(options={"episode_id": 0})
+views = [live.backend.view(live.scene, s) for s in states]
+np.savez(out, rgb=np.stack([v.rgb for v in views]), instance=np.stack([v.instance for v in views]))
+"""
+
+
+def test_cache_and_live_backends_are_pixel_identical(tiny_dataset, tmp_path):
+    import subprocess
+    import sys
+
     cache = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="test").unwrapped
     live = gym.make("AffNav/AffordanceNavLive-v0", dataset=tiny_dataset, split="test").unwrapped
     rng = np.random.default_rng(0)
@@ -93,6 +106,24 @@ def test_cache_and_live_backends_are_pixel_identical(tiny_dataset):
             v1, v2 = cache.backend.view(cache.scene, int(s)), live.backend.view(live.scene, int(s))
             assert np.array_equal(v1.rgb, v2.rgb) and np.array_equal(v1.instance, v2.instance)
             assert np.array_equal(v1.detections, cache._detector(cache.scene)(v2.instance))
+    # Drift between processes: a fresh interpreter renders live frames that must equal the cached
+    # ones (which this process read from the dataset's frame cache).
+    cache.reset(options={"episode_id": 0})
+    states = [int(s) for s in rng.choice(cache.grid.n_states, 6, replace=False)]
+    out = tmp_path / "live.npz"
+    proc = subprocess.run(
+        [sys.executable, "-c", _LIVE_IN_A_FRESH_PROCESS, str(tiny_dataset)]
+        + [",".join(map(str, states)), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fresh = np.load(out)
+    for j, s in enumerate(states):
+        view = cache.backend.view(cache.scene, s)
+        assert np.array_equal(fresh["rgb"][j], view.rgb), s
+        assert np.array_equal(fresh["instance"][j], view.instance), s
 
 
 @pytest.mark.parametrize("split", ["val", "test"])
@@ -127,16 +158,23 @@ def test_truncation_is_configurable(tiny_dataset):
 
 
 def test_fuzz_random_actions_stay_reachable(tiny_dataset):
+    """Random play never leaves the states a walk from the episode's start can reach: every state
+    is at a finite grid distance from the start, and no farther than the moves made so far."""
     env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset).unwrapped
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for _ in range(100_000):
-        _, _, term, trunc, info = env.step(int(rng.integers(6)))
-        pos = env.grid.decode(env.state)[0]
-        assert 0 <= pos < env.grid.n_positions
+    from_start, moves, episodes = env.grid.distances_from(env.state), 0, 0
+    for _ in range(5_000):
+        a = int(rng.integers(6))
+        _, _, term, trunc, info = env.step(a)
+        moves += a != 5
+        d = int(from_start[env.state])
+        assert 0 <= d <= moves, (info["scene"], info["episode_id"], env.state, d, moves)
         if term or trunc:
             assert 0.0 <= info["spl"] <= 1.0
             env.reset()
+            from_start, moves, episodes = env.grid.distances_from(env.state), 0, episodes + 1
+    assert episodes >= 20  # many starts and scenes, not one long walk
 
 
 def test_render_side_by_side(tiny_dataset):

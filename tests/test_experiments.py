@@ -1,4 +1,5 @@
-"""The experiments command end to end at smoke size: two models, one seed, tables and figures."""
+"""The experiments command end to end at smoke size, its tables on hand-made runs, and its bad
+inputs."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from affnav_sb3.experiments import main
+from affnav_sb3.experiments import main, write_tables
 from affnav_sb3.metrics import paired_test
 
 
@@ -15,20 +16,27 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     out = tmp_path / "exp"
     argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)]
     argv += ["--detectors", "gt", "learned"]
-    argv += ["--tables", "1", "3", "--models", "RANDOM", "BASELINE", "Ours(ALL)"]
+    argv += ["--tables", "1", "2", "3", "--models", "RANDOM", "BASELINE", "Ours(ALL)"]
     main(argv)
     for name in ("tables.md", "fig5a.png", "fig5b.png", "fig6.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     tables = (out / "tables.md").read_text()
-    assert "## Table 1" in tables and "## Table 3" in tables and "paper: Ours(ALL)" in tables
-    assert "Paired test, Ours(ALL) − BASELINE" in tables
+    for head in ("## Table 1", "## Table 2", "## Table 3", "## Paired tests against BASELINE"):
+        assert head in tables
+    assert "paper: Ours(ALL)" in tables and "| forward (floor) |" in tables
+    assert "| Ours(ALL) | SR, ALL (macro) |" in tables and "p (scenes, n=" in tables
     # The detector axis: Ours(ALL) once per detector, BASELINE (which reads none) once.
-    assert "## Table 4" in tables and "Ours(ALL) with learned detections − BASELINE" in tables
+    assert "## Table D" in tables and "## Table 4" not in tables
+    assert "| Ours(ALL) with learned detections | SR, ALL (macro) |" in tables
+    forward = json.loads((out / "runs" / "forward.json").read_text())
+    assert forward["dataset"]["manifest_sha256"] and len(forward["test_sampled"]) == 6
     learned = json.loads((out / "runs" / "Ours_ALL_learned_s0.json").read_text())
     assert learned["detector"] == "learned" and "detector" in learned["frozen_sha256"]
     assert not (out / "runs" / "BASELINE_learned_s0.json").exists()
     run = json.loads((out / "runs" / "Ours_ALL_s0.json").read_text())
     assert len(run["test_sampled"]) == 6 and len(run["test_greedy"]) == 6
+    assert run["split"] == "test" and len(run["dataset"]["manifest_sha256"]) == 64
+    assert {"scene", "floorplan", "affordance", "start"} <= set(run["test_sampled"][0])
     assert run["curve"]["timesteps"] and "sr_heat" in run["curve"]
     before = (out / "runs" / "Ours_ALL_s0.json").stat().st_mtime_ns
     main(argv)  # a finished run (same config hash) is skipped
@@ -56,6 +64,64 @@ def test_paired_test_finds_a_real_difference_and_not_a_null_one():
     assert p_same == pytest.approx(1.0)
 
 
+def _run(model: str, seed: int, wins: set[int], detector: str = "gt") -> dict:
+    """A hand-made run JSON on 12 test episodes: Heat, Cool, Wash and Store 2 each, Put 4
+    (ids 6-9); even ids need L = 5, odd ones L = 2; the agent wins ``wins`` on a shortest path
+    (SPL = SR), in two scenes of two floorplans."""
+    manip = ["Heat"] * 2 + ["Cool"] * 2 + ["Wash"] * 2 + ["Put"] * 4 + ["Store"] * 2
+    recs = []
+    for k, m in enumerate(manip):
+        length = 5 if k % 2 == 0 else 2
+        recs.append(
+            {"episode_id": k, "manipulation": m, "success": k in wins, "spl": float(k in wins),
+             "path_length": length, "shortest_path_length": length,
+             "scene": f"FloorPlan{k % 2 + 1}_0", "floorplan": f"FloorPlan{k % 2 + 1}",
+             "affordance": f"{m.lower()} apple",
+             "start": [k * 0.25, 0.0, 0, 0]}
+        )  # fmt: skip
+    return {"model": model, "seed": seed, "config_hash": "x", "detector": detector,
+            "test_sampled": recs, "summary": {}}  # fmt: skip
+
+
+def test_write_tables_on_three_hand_made_runs_gives_exact_cells(tmp_path):
+    results = {
+        "RANDOM": [_run("RANDOM", s, set()) for s in range(3)],
+        "forward": [_run("forward", 0, {6})],
+        # Per episode 2, 3, 4 of 12 wins; all of them Put (4 episodes): macro 10, 15, 20.
+        "BASELINE": [_run("BASELINE", s, set(range(6, 8 + s))) for s in range(3)],
+        # Per episode 4, 6, 8 of 12; macro (100 + 50) / 5, (100 + 50 + 75) / 5, (300) / 5.
+        "Ours(ALL)": [
+            _run("Ours(ALL)", 0, {0, 1, 6, 7}),
+            _run("Ours(ALL)", 1, {0, 1, 2, 6, 7, 8}),
+            _run("Ours(ALL)", 2, {0, 1, 2, 3, 6, 7, 8, 9}),
+        ],
+    }
+    write_tables(tmp_path, [1, 2, 3], results, "hand-made")
+    text = (tmp_path / "tables.md").read_text()
+    # mean ± sd [± t(0.975, 2) sd / sqrt(3)], t = 4.3027: ALL (macro), then ALL (per episode).
+    assert "| BASELINE | 15.0 ± 5.0 [±12.4] | 15.0 ± 5.0 [±12.4] | 25.0 ± 8.3 [±20.7] |" in text
+    assert "| Ours(ALL) | 45.0 ± 15.0 [±37.3] | 45.0 ± 15.0 [±37.3] | 50.0 ± 16.7 [±41.4] |" in text
+    # L≥5 (even ids: one per manipulation, two of Put): BASELINE wins 6 | 6, 8 | 6, 8.
+    assert "| 16.7 ± 5.8 [±14.3] | 16.7 ± 5.8 [±14.3] | 27.8 ± 9.6 [±23.9] |" in text
+    assert "| RANDOM (floor) | 0.0 ± 0.0 [±0.0] |" in text
+    forward = "| forward (floor) | 5.0 | 5.0 | 8.3 | 8.3 | 10.0 | 10.0 | 16.7 | 16.7 |"
+    assert forward + " 1 (deterministic) |" in text
+    assert "| paper: BASELINE | 28.0 | 16.1 | – | – | 11.5 | 7.9 | – | – | |" in text
+    # Table 2: means over seeds per manipulation, then ALL (macro) and ALL (per episode).
+    row = "| Ours(ALL) | 100.0 | 100.0 | 50.0 | 50.0 | 0.0 | 0.0 | 75.0 | 75.0 | 0.0 | 0.0 "
+    assert row + "| 45.0 | 45.0 | 50.0 | 50.0 |" in text
+    paper = "| paper: Ours(ALL) | 35.0 | 21.2 | 24.0 | 15.2 | 53.0 | 34.0 | 44.0 | 28.8 | 54.0 "
+    assert paper + "| 39.9 | 42.0 | 27.8 | – | – |" in text
+    # Table 3 has the floors too, and both ALLs.
+    table3 = text[text.index("## Table 3") :]
+    assert "| forward (floor) |" in table3 and "| paper: Ours(GRAPH) | 37.0 | 24.3 | – |" in table3
+    # Paired tests: 50 − 25 per episode, 45 − 15 macro; 2 scenes, so p (scenes) >= 0.5.
+    assert "| Ours(ALL) | SR, ALL (macro) | +30.0 |" in text
+    assert "| Ours(ALL) | SR, ALL (per episode) | +25.0 |" in text
+    assert "p (scenes, n=2) | p (floorplans, n=2) |" in text
+    assert "0.5000 with 2 scenes" in text
+
+
 @pytest.mark.parametrize(
     "flags, message",
     [
@@ -64,9 +130,100 @@ def test_paired_test_finds_a_real_difference_and_not_a_null_one():
         (["--models", "DQN"], "unknown --models ['DQN']"),
         (["--seeds", "0"], "--seeds, --workers and --num-threads must be >= 1"),
         (["--detectors", "yolo"], "unknown --detectors ['yolo']; valid: learned, gt, noisy"),
+        (["--out", "FILE"], "--out FILE is a file; give a folder"),
     ],
 )
 def test_bad_input_is_one_line(flags, message, tmp_path, capsys):
+    (tmp_path / "FILE").write_text("")
+    flags = [str(tmp_path / f) if f == "FILE" else f for f in flags]
     with pytest.raises(SystemExit) as e:
-        main([*flags, "--out", str(tmp_path)])
-    assert str(e.value).startswith("error: " + message)
+        main([*flags, "--out", str(tmp_path)] if "--out" not in flags else flags)
+    assert str(e.value).startswith("error: " + message.replace("FILE", str(tmp_path / "FILE")))
+
+
+def test_evaluate_out_file_is_one_line(tmp_path):
+    from affnav_sb3.evaluate import main as evaluate_main
+
+    (tmp_path / "FILE").write_text("")
+    with pytest.raises(SystemExit) as e:
+        evaluate_main(["--agent", "random", "--out", str(tmp_path / "FILE")])
+    assert str(e.value) == (
+        f"error: --out {tmp_path / 'FILE'} is a file; give a folder for results.json, tables.md "
+        "and the GIFs"
+    )
+
+
+DAMAGE = {
+    "truncated": lambda text: text[: len(text) // 2],
+    "no summary": lambda text: json.dumps(
+        {k: v for k, v in json.loads(text).items() if k != "summary"}
+    ),  # fmt: skip
+    "records not a list": lambda text: json.dumps({**json.loads(text), "test_sampled": "x"}),
+    "a list": lambda text: "[]",
+}
+
+
+def test_a_damaged_run_is_set_aside_and_rerun_and_never_blocks_report(
+    tiny_dataset, tmp_path, caplog
+):
+    out = tmp_path / "exp"
+    argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)]
+    argv += ["--tables", "1", "--no-figures", "--seeds", "2"]
+    # A repeated model runs once: two seeds, not four (nor one file counted twice).
+    main([*argv, "--models", "RANDOM", "RANDOM", "--detectors", "gt", "gt"])
+    assert "--models lists RANDOM more than once; each runs once" in caplog.text
+    assert "| RANDOM (floor) |" in (out / "tables.md").read_text()
+    assert (out / "tables.md").read_text().count("| 2 |") == 1
+    run = out / "runs" / "RANDOM_s0.json"
+    good = run.read_text()
+    for kind, damage in DAMAGE.items():
+        run.write_text(damage(good))
+        caplog.clear()
+        main([*argv, "--models", "RANDOM", "--report"])  # not blocked: seed 1 is reported
+        lines = [r.getMessage() for r in caplog.records if "set aside" in r.getMessage()]
+        assert len(lines) == 1 and str(run) in lines[0], kind
+        assert "run again without --report to re-run it" in lines[0]
+        assert (out / "runs" / "RANDOM_s0.json.corrupt").read_text() == damage(good)
+        assert "| RANDOM (floor) |" in (out / "tables.md").read_text()
+        assert not run.exists()
+        run.write_text(damage(good))
+        main([*argv, "--models", "RANDOM"])  # re-run, not trusted
+        assert json.loads(run.read_text())["test_sampled"] == json.loads(good)["test_sampled"]
+
+
+def test_ray_local_runs_each_job_as_a_task(tiny_dataset, tmp_path, monkeypatch):
+    """The ``--ray local`` path with a stand-in for Ray (not installed here): each (model, seed)
+    goes to ``task.remote`` with the arguments of a serial run, on a local Ray of ``--workers``
+    CPUs, and gives the same run files."""
+    import sys
+    import types
+
+    calls: dict[str, list] = {"init": [], "remote": []}
+    fake = types.ModuleType("ray")
+
+    def remote(num_cpus):
+        def wrap(fn):
+            def call(*args):
+                calls["remote"].append(args)
+                return fn(*args)
+
+            return types.SimpleNamespace(remote=call)
+
+        return wrap
+
+    fake.init = lambda **kw: calls["init"].append(kw)
+    fake.remote = remote
+    fake.get = list
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--tables", "1"]
+    argv += ["--no-figures", "--seeds", "2", "--models", "RANDOM"]
+    main([*argv, "--out", str(tmp_path / "ray"), "--ray", "local", "--workers", "2"])
+    assert calls["init"] == [
+        {"address": None, "num_cpus": 2, "include_dashboard": False, "log_to_driver": False}
+    ]
+    assert len(calls["remote"]) == 2  # one task per (model, seed)
+    main([*argv, "--out", str(tmp_path / "serial")])
+    for seed in (0, 1):
+        name = f"runs/RANDOM_s{seed}.json"
+        ray_run, serial = (json.loads((tmp_path / d / name).read_text()) for d in ("ray", "serial"))
+        assert ray_run["test_sampled"] == serial["test_sampled"]

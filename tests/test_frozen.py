@@ -3,6 +3,7 @@ training flags that choose them (each flag is shown to change what it says)."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -16,11 +17,13 @@ import yaml
 
 import affnav_sb3  # noqa: F401
 from affnav_sb3.dataset.episodes import stratified_subset
+from affnav_sb3.dataset.store import DatasetError
 from affnav_sb3.extractors import OMGExtractor
-from affnav_sb3.graph import OMGraph
+from affnav_sb3.graph import MANIPULATIONS, OMGraph
 from affnav_sb3.models import UsageError, check_dataset
 from affnav_sb3.perception.manipulation import load_classifier
 
+UNTRAINED = ["--classifier", "none", "--encoder", "none"]
 TINY_TRAIN = ["--epochs", "1", "--train-frames", "96", "--val-frames", "48", "--no-progress"]
 
 
@@ -162,25 +165,62 @@ def test_a2c_gives_the_same_losses_from_table_and_from_frames(tiny_dataset, froz
 
 
 def _train(tiny_dataset, logs, *extra) -> Path:
-    from affnav_sb3.train import build_parser, train
+    """Train through the CLI's ``main`` (as a user does) and return the new run folder."""
+    from affnav_sb3.train import main
 
-    args = build_parser().parse_args(
+    logs = Path(logs)
+    before = set(logs.glob("*/*_*"))
+    main(
         ["--dataset", str(tiny_dataset), "-f", str(logs), "-n", "64", "--n-envs", "2"]
         + ["--eval-freq", "64", "--eval-episodes", "2", "--no-progress", "--features", "live"]
         + ["-params", "n_steps:16", *extra]
     )
-    return Path(train(args)["run"])
+    (run,) = set(logs.glob("*/*_*")) - before
+    return run
+
+
+_PREDICT_IN_A_FRESH_PROCESS = """
+import json, sys, numpy as np
+from affnav_sb3.evaluate import evaluate
+from affnav_sb3.models import load_model
+model, dataset, obs = sys.argv[1], sys.argv[2], np.load(sys.argv[3])
+m = load_model(model)
+actions = m.predict({k: obs[k] for k in obs.files}, deterministic=True)[0]
+res = evaluate(model, "val", dataset, 4, deterministic=True, n_envs=2, detector="auto")
+print(json.dumps({"actions": actions.tolist(), "records": res["records"]}))
+"""
+
+
+def _moved_dataset_setup(tiny_dataset: Path, tmp_path: Path, monkeypatch) -> Path:
+    """A copy of the dataset whose frame cache (under ``$AFFNAV_CACHE``, keyed by folder name and
+    manifest) is the fixture's, so that moving the copy re-renders nothing."""
+    import hashlib
+    import shutil
+
+    cache = tmp_path / "cache"
+    sha = hashlib.sha256((tiny_dataset / "manifest.json").read_bytes()).hexdigest()
+    key = cache / f"{tiny_dataset.resolve().name}-{sha[:16]}"
+    key.mkdir(parents=True)
+    (tiny_dataset / "frames").mkdir(exist_ok=True)
+    (key / "frames").symlink_to(tiny_dataset / "frames")
+    monkeypatch.setenv("AFFNAV_CACHE", str(cache))
+    copy = tmp_path / "a" / tiny_dataset.name
+    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("frames", "features"))
+    return copy
 
 
 def test_trained_model_holds_its_checkpoints_and_describes_itself(
-    tiny_dataset, frozen_nets, tmp_path
+    tiny_dataset, frozen_nets, tmp_path, monkeypatch
 ) -> None:
     import shutil
+
+    from affnav_sb3.evaluate import evaluate
 
     clf, enc = tmp_path / "clf.pt", tmp_path / "enc.pt"
     shutil.copy(frozen_nets["classifier"], clf)
     shutil.copy(frozen_nets["encoder"], enc)
-    run = _train(tiny_dataset, tmp_path / "logs", "--classifier", str(clf), "--encoder", str(enc))
+    data = _moved_dataset_setup(tiny_dataset, tmp_path, monkeypatch)
+    run = _train(data, tmp_path / "logs", "--classifier", str(clf), "--encoder", str(enc))
     cfg = yaml.safe_load((run / "config.yml").read_text())
     from affnav_sb3.perception.manipulation import checkpoint_sha256
 
@@ -202,32 +242,75 @@ def test_trained_model_holds_its_checkpoints_and_describes_itself(
         for k in want:  # the frozen weights in the model are the checkpoint's, unchanged
             assert th.equal(want[k], got[k]), k
 
+    # What this process predicts, greedy: on real val observations, and on val episodes.
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=data, split="val", **model.affnav["detector"])
+    frames = [env.reset(options={"episode_id": k})[0] for k in range(6)]
+    obs = {k: np.stack([o[k] for o in frames]) for k in frames[0]}
+    np.savez(tmp_path / "obs.npz", **obs)
+    here = model.predict(obs, deterministic=True)[0].tolist()
+    records = evaluate(
+        str(run / "final_model.zip"), "val", data, 4, deterministic=True, n_envs=2, detector="auto"
+    )
+    env.close()
+
+    # Then the checkpoints go and the dataset moves: a fresh process acts the same.
     clf.unlink()
     enc.unlink()
-    code = (
-        "import numpy as np, affnav_sb3\n"
-        "from affnav_sb3.models import load_model\n"
-        f"m = load_model({str(run / 'final_model.zip')!r})\n"
-        "m.observation_space.seed(0)\n"
-        "o = m.observation_space.sample()\n"
-        "print('action', int(m.predict(o)[0]))\n"
-    )
+    moved = tmp_path / "b" / data.name
+    moved.parent.mkdir()
+    data.rename(moved)
     out = subprocess.run(
-        [sys.executable, "-c", code],
+        [sys.executable, "-c", _PREDICT_IN_A_FRESH_PROCESS, str(run / "final_model.zip")]
+        + [str(moved), str(tmp_path / "obs.npz")],
         capture_output=True,
         text=True,
         timeout=300,
         env={**os.environ, "AFFNAV_HOME": str(tmp_path / "nowhere")},
     )
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "action" in out.stdout
+    there = json.loads(out.stdout.strip().splitlines()[-1])
+    assert there["actions"] == here
+    assert there["records"] == records["records"]
+    assert {r["scene"] for r in there["records"]} and not data.exists()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=DatasetError,
+    reason="a model records its detector as an absolute path into the dataset "
+    "(detector_checkpoint), so after the dataset moves evaluate's default (the model's own "
+    "detector) looks for the old folder; --detector auto works",
+)
+def test_evaluate_follows_the_models_detector_after_the_dataset_moves(
+    tiny_dataset, tmp_path, monkeypatch
+) -> None:
+    from affnav_sb3.evaluate import evaluate
+
+    data = _moved_dataset_setup(tiny_dataset, tmp_path, monkeypatch)
+    run = _train(data, tmp_path / "logs", *UNTRAINED, "-n", "32", "--eval-freq", "-1")
+    moved = tmp_path / "b" / data.name
+    moved.parent.mkdir()
+    data.rename(moved)
+    assert len(evaluate(str(run / "final_model.zip"), "val", moved, 1, n_envs=1)["records"]) == 1
 
 
 def test_classifier_none_is_recorded_and_untrained(tiny_dataset, tmp_path) -> None:
+    from affnav_sb3.models import load_model
+    from affnav_sb3.perception.manipulation import CPU_WIDTH, random_classifier
+
     run = _train(tiny_dataset, tmp_path, "--classifier", "none", "--encoder", "none")
     record = yaml.safe_load((run / "config.yml").read_text())["extractor_config"]["kwargs"]
     assert record["classifier"] == {"choice": "none (untrained, seeded)"}
     assert record["encoder"] == {"choice": "none (untrained, seeded)"}
+    # The saved frozen weights are a fresh seeded network's (classifier seed 0, encoder seed 1),
+    # not trained ones: nothing trained them, before or during the run.
+    ext = load_model(run / "final_model.zip").policy.features_extractor
+    for net, n, seed in ((ext.classifier, len(MANIPULATIONS), 0), (ext.encoder, 1, 1)):
+        want = random_classifier(n, width=CPU_WIDTH, seed=seed).for_inference().state_dict()
+        got = net.module.state_dict()
+        assert want.keys() == got.keys()
+        for k in want:
+            assert th.equal(want[k], got[k]), k
 
 
 def test_rgb_branch_and_extractor_flags_choose_the_networks(tiny_dataset, tmp_path) -> None:
@@ -266,11 +349,19 @@ def test_word_vectors_reach_the_graph_and_the_semantic_branch(tiny_dataset, tmp_
     ext = load_model(run / "final_model.zip").policy.features_extractor
     assert ext.node_vectors.shape[1] == 8 and ext.manipulation_vectors.shape[1] == 8
     assert ext.semantic[0].in_features == 16
+    # Every node's vector is the file's (the mean of its words' rows), not the shipped one.
+    graph = OMGraph.load(tiny_dataset / "graph.json")
+    want = th.as_tensor(load_word_vectors(glove).phrases(graph.node_names))
+    th.testing.assert_close(ext.node_vectors, want, atol=0, rtol=0)
+    th.testing.assert_close(ext.manipulation_vectors, want[: graph.n_manipulations], atol=0, rtol=0)
+    th.testing.assert_close(ext.target_vectors, want[graph.target_slice], atol=0, rtol=0)
 
 
 def test_minus_one_disables_eval_and_save(tiny_dataset, tmp_path) -> None:
     run = _train(
-        tiny_dataset, tmp_path, "--eval-freq", "-1", "--save-freq", "-1", "--classifier", "none"
+        tiny_dataset,
+        tmp_path,
+        *("--eval-freq", "-1", "--save-freq", "-1", "--classifier", "none", "--encoder", "none"),
     )
     assert not (run / "checkpoints").exists() and not (run / "evaluations.npz").exists()
     assert (run / "final_model.zip").is_file()
@@ -289,27 +380,90 @@ def test_minus_one_disables_eval_and_save(tiny_dataset, tmp_path) -> None:
     ],
 )
 def test_bad_frozen_and_size_flags_are_one_line(flags, message, tiny_dataset, tmp_path) -> None:
-    out = subprocess.run(
-        [sys.executable, "-m", "affnav_sb3.train", "--dataset", str(tiny_dataset)]
-        + ["-f", str(tmp_path), "--no-progress", *flags],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    from affnav_sb3.train import main
+
+    with pytest.raises(SystemExit) as e:  # in this process: any other exception fails
+        main(["--dataset", str(tiny_dataset), "-f", str(tmp_path), "--no-progress", *flags])
+    line = str(e.value.code)
+    assert line.startswith("error: " + message) and "\n" not in line, line
+
+
+def _edited_copy(dataset: Path, out: Path, file: str) -> Path:
+    """A copy of ``dataset`` whose ``file`` (graph.json or affordances.json) says something more,
+    re-hashed in the manifest, so that the copy is a valid dataset of its own."""
+    import shutil
+
+    from affnav_sb3.dataset import store
+
+    ignore = shutil.ignore_patterns("frames", "features", "detections", "*.pt")
+    shutil.copytree(dataset, out, ignore=ignore)
+    data = json.loads((out / file).read_text())
+    (data["meta"] if file == "graph.json" else data)["edited"] = True
+    (out / file).write_text(json.dumps(data))
+    manifest = store.load_manifest(out, verify=False)
+    store.write_manifest(
+        out, {k: v for k, v in manifest.items() if k not in ("files", "format_version")}
     )
-    assert out.returncode != 0 and "Traceback" not in out.stderr
-    assert out.stderr.strip().splitlines()[-1].startswith("error: " + message)
+    store.load_manifest(out)  # a dataset that checks out
+    return out
 
 
-def test_a_model_refuses_a_dataset_with_another_graph(tiny_dataset, tmp_path) -> None:
-    class Model:
-        affnav = {"dataset": "A", "graph_sha256": "0" * 64, "affordances_sha256": "1" * 64}
+@pytest.fixture(scope="module")
+def small_run(tiny_dataset, tmp_path_factory) -> Path:
+    """A real saved model of the tiny dataset, with checkpoints (untrained frozen networks, and
+    ground-truth detections, which a dataset copy has without a detector of its own)."""
+    logs = tmp_path_factory.mktemp("small_run")
+    return _train(tiny_dataset, logs, *UNTRAINED, "--save-freq", "32", "--detector", "gt")
 
-    with pytest.raises(UsageError, match="another graph"):
-        check_dataset(Model(), tiny_dataset)
-    from affnav_sb3.models import dataset_identity
 
-    Model.affnav = dataset_identity(tiny_dataset)
-    check_dataset(Model(), tiny_dataset)  # its own dataset is accepted
+@pytest.mark.parametrize(
+    "file, what", [("graph.json", "another graph"), ("affordances.json", "another affordance list")]
+)
+def test_a_model_refuses_a_dataset_with_another_graph(
+    file, what, small_run, tiny_dataset, tmp_path
+) -> None:
+    from affnav_sb3.evaluate import main as evaluate_main
+    from affnav_sb3.train import main as train_main
+
+    other = _edited_copy(tiny_dataset, tmp_path / "other", file)
+    model = str(small_run / "final_model.zip")
+    with pytest.raises(SystemExit, match=f"^error: the model was trained on a dataset with {what}"):
+        evaluate_main(
+            ["--agent", model, "--split", "val", "--dataset", str(other), "--episodes", "1"]
+        )
+    resume = ["--dataset", str(other), "-f", str(small_run.parent.parent), "--resume"]
+    resume += [*UNTRAINED, "--detector", "gt", "--no-progress", "-n", "96"]
+    with pytest.raises(SystemExit, match=f"^error: the model was trained on a dataset with {what}"):
+        train_main(resume)
+    assert not list(small_run.glob("checkpoints/model_96_steps.zip"))  # nothing trained
+
+
+def test_a_model_refuses_another_observation_space(small_run, tiny_dataset) -> None:
+    from affnav_sb3.evaluate import ModelAgent
+    from affnav_sb3.models import load_model
+    from affnav_sb3.train import main as train_main
+
+    model = small_run / "final_model.zip"
+    det = load_model(model).affnav["detector"]
+    agent = ModelAgent(model)
+    agent.bind(gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val", **det))
+    env = gym.make(
+        "AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val", image_size=32, **det
+    )
+    with pytest.raises(UsageError, match="observation space .* differs from the env's"):
+        agent.bind(env)
+    resume = ["--dataset", str(tiny_dataset), "-f", str(small_run.parent.parent), "--resume"]
+    resume += [*UNTRAINED, "--detector", "gt", "--no-progress", "-n", "96"]
+    # (SB3's own check, on loading the checkpoint with the env, says it first here)
+    with pytest.raises(
+        SystemExit, match="^error: .*[Oo]bservation spaces? .*(differ|do not match)"
+    ):
+        train_main([*resume, "--env-kwargs", "image_size:32"])
+    # Its own dataset and space are accepted: the check itself, then a real evaluation.
+    check_dataset(load_model(model), tiny_dataset)
+    from affnav_sb3.evaluate import evaluate
+
+    assert len(evaluate(str(model), "val", tiny_dataset, 2, n_envs=1)["records"]) == 2
 
 
 def test_stratified_subset_covers_every_manipulation_and_scene(tiny_dataset) -> None:
@@ -326,23 +480,38 @@ def test_stratified_subset_covers_every_manipulation_and_scene(tiny_dataset) -> 
     assert stratified_subset(episodes, 10_000) == list(range(len(episodes)))
 
 
-def test_eval_env_kwargs_reach_only_the_val_env(tiny_dataset, tmp_path) -> None:
+def test_eval_env_kwargs_reach_only_the_val_env(tiny_dataset, tmp_path, monkeypatch) -> None:
+    from affnav_sb3 import callbacks
+
+    val_records, train_lengths = [], []
+    real_run, real_step = callbacks.run_fixed_episodes, callbacks.AffNavEvalCallback._on_step
+
+    def run_fixed_episodes(predict, envs, ids, **kw):
+        assert all(e.unwrapped.split == "val" for e in envs)
+        records = real_run(predict, envs, ids, **kw)
+        val_records.extend(records)
+        return records
+
+    def on_step(self):
+        train_lengths.extend(i["path_length"] for i in self.locals["infos"])
+        return real_step(self)
+
+    monkeypatch.setattr(callbacks, "run_fixed_episodes", run_fixed_episodes)
+    monkeypatch.setattr(callbacks.AffNavEvalCallback, "_on_step", on_step)
     run = _train(
         tiny_dataset,
         tmp_path,
-        "--classifier",
-        "none",
-        "--encoder",
-        "none",
-        "--eval-env-kwargs",
-        "max_steps:2",
+        *("--classifier", "none", "--encoder", "none", "--eval-env-kwargs", "max_steps:2"),
+        *("--eval-freq", "32", "--eval-episodes", "6"),
     )
     cfg = yaml.safe_load((run / "config.yml").read_text())
     assert cfg["eval_env_kwargs"]["max_steps"] == 2 and "max_steps" not in cfg["env_kwargs"]
-    env = gym.make("AffNav/AffordanceNav-v0", **cfg["eval_env_kwargs"], split="val")
-    env.reset(seed=0)
-    steps = [env.step(0) for _ in range(2)]
-    assert steps[-1][3] and not steps[0][3]  # the recorded val kwargs truncate after 2 steps
+    # Every val episode of every evaluation during training stopped within 2 steps ...
+    evals = np.load(run / "evaluations.npz")["timesteps"]
+    assert len(evals) >= 2 and len(val_records) == 6 * len(evals)
+    assert max(r["path_length"] for r in val_records) == 2
+    # ... while the training envs kept the protocol's limit.
+    assert max(train_lengths) > 2
 
 
 def test_progress_flags_show_and_hide_the_bar(tiny_dataset, tmp_path) -> None:

@@ -21,7 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _copy(dataset: Path, to: Path) -> Path:
-    shutil.copytree(dataset, to, ignore=shutil.ignore_patterns("frames"))
+    # The derived caches (frames, feature tables) are large and rebuilt on demand: not copied.
+    shutil.copytree(dataset, to, ignore=shutil.ignore_patterns("frames", "features"))
     return to
 
 
@@ -39,6 +40,21 @@ def _run(module: str, args: list[str], tmp_path: Path) -> subprocess.CompletedPr
         env=env,
         timeout=120,
     )
+
+
+def _in_process(module: str, args: list[str], capsys) -> subprocess.CompletedProcess:
+    """``python -m module args`` as :func:`_run` sees it, but called in this process (no 3-6 s
+    of imports per case): the exit status, and stderr with a ``sys.exit("...")`` message."""
+    import importlib
+
+    try:
+        code = importlib.import_module(module).main(args)
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err
+    if isinstance(code, str):  # the interpreter prints it and exits with 1
+        err, code = err + code + "\n", 1
+    return subprocess.CompletedProcess([module, *args], code or 0, "", err)
 
 
 def _assert_one_line_error(proc: subprocess.CompletedProcess, expected: str) -> str:
@@ -82,7 +98,7 @@ BAD_INPUTS = [
     (COLLECT, ["--preset", "tiny", "--out", "{new}", "--workers", "0"], "--workers 0: must be"),
     (COLLECT, ["--preset", "tiny", "--out", "{new}", "--frames", "-5"], "--frames -5"),
     (COLLECT, ["--preset", "tiny", "--out", "{new}", "--frames", "0"], "--frames 0"),
-    (COLLECT, ["--preset", "huge", "--out", "{new}"], "valid presets: tiny, small, full"),
+    (COLLECT, ["--preset", "huge", "--out", "{new}"], "valid presets: tiny, small, bench, full"),
     (COLLECT, ["--preset", "tiny", "--out", "{a_file}"], "is a file"),
     (COLLECT, ["--preset", "tiny", "--out", "{a_file}/sub"], "is a file, not a folder"),
     (COLLECT, ["--preset", "tiny", "--out", "{full}"], "pass --resume"),
@@ -105,14 +121,37 @@ BAD_INPUTS = [
     ids=[f"{m.split('.')[-1]} {' '.join(a)}" for m, a, _ in BAD_INPUTS],
 )
 def test_bad_input_gets_one_line_and_writes_nothing(
+    module: str, args: list[str], expected: str, tmp_path: Path, capsys
+) -> None:
+    paths = _bad_inputs(tmp_path)
+    before = _snapshot(tmp_path)
+    proc = _in_process(module, [a.format(**paths) for a in args], capsys)
+    _assert_one_line_error(proc, expected)
+    assert _snapshot(tmp_path) == before  # nothing written or changed, no folder created
+    assert not (tmp_path / "new").exists()
+
+
+#: One case per command, run as users run it: a fresh interpreter, its exit status and stderr.
+ONE_PER_CLI = [next(case for case in BAD_INPUTS if case[0] == m) for m in (COLLECT, SHOW, PLOTS)]
+
+
+@pytest.mark.parametrize("module, args, expected", ONE_PER_CLI, ids=[c[0] for c in ONE_PER_CLI])
+def test_bad_input_in_a_fresh_process(
     module: str, args: list[str], expected: str, tmp_path: Path
 ) -> None:
     paths = _bad_inputs(tmp_path)
     before = _snapshot(tmp_path)
     proc = _run(module, [a.format(**paths) for a in args], tmp_path)
     _assert_one_line_error(proc, expected)
-    assert _snapshot(tmp_path) == before  # nothing written or changed, no folder created
+    assert _snapshot(tmp_path) == before
     assert not (tmp_path / "new").exists() and not (tmp_path / "home").exists()
+
+
+def _read_only_mount(folder: Path, command: list[str]) -> list[str]:
+    """``command`` run where ``folder`` is a read-only bind mount (a private mount namespace):
+    read-only even for root, for whom ``chmod 555`` is no barrier."""
+    script = 'mount --bind "$0" "$0" && mount -o remount,ro,bind "$0" && exec "$@"'
+    return ["unshare", "-rm", "sh", "-c", script, str(folder), *command]
 
 
 def test_collect_refuses_a_read_only_out(tmp_path: Path) -> None:
@@ -120,10 +159,24 @@ def test_collect_refuses_a_read_only_out(tmp_path: Path) -> None:
     ro.mkdir()
     ro.chmod(0o555)
     try:
-        if os.access(ro, os.W_OK):
-            pytest.skip("running as root: a read-only folder is still writable")
-        proc = _run(COLLECT, ["--preset", "tiny", "--out", str(ro / "tiny")], tmp_path)
+        if not os.access(ro, os.W_OK):
+            proc = _run(COLLECT, ["--preset", "tiny", "--out", str(ro / "tiny")], tmp_path)
+        else:  # root: make the folder read-only with a mount instead of its mode
+            probe = _read_only_mount(ro, ["test", "!", "-w", str(ro)])
+            if shutil.which("unshare") is None or subprocess.run(probe).returncode != 0:
+                pytest.skip("root, and no private read-only mount (unshare -rm) here")
+            env = {**os.environ, "AFFNAV_HOME": str(tmp_path / "home"), "OMP_NUM_THREADS": "1"}
+            command = [sys.executable, "-m", COLLECT, "--preset", "tiny", "--out", str(ro / "tiny")]
+            proc = subprocess.run(
+                _read_only_mount(ro, command),
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+                env=env,
+                timeout=120,
+            )
         _assert_one_line_error(proc, "is not writable")
+        assert not list(ro.iterdir())
     finally:
         ro.chmod(0o755)
 
@@ -146,11 +199,11 @@ def test_collect_checks_out_with_os_access(tmp_path: Path, monkeypatch) -> None:
     ],
 )
 def test_resume_with_other_settings_is_refused(
-    tiny_dataset: Path, tmp_path: Path, flags: list[str], folder_says: str
+    tiny_dataset: Path, tmp_path: Path, flags: list[str], folder_says: str, capsys
 ) -> None:
     copy = _copy(tiny_dataset, tmp_path / "data")
     before = _snapshot(copy)
-    proc = _run(COLLECT, [*flags, "--out", str(copy), "--resume"], tmp_path)
+    proc = _in_process(COLLECT, [*flags, "--out", str(copy), "--resume"], capsys)
     line = _assert_one_line_error(proc, f"was built with {folder_says}")
     assert f"this run has {' '.join(flags)}" in line
     assert _snapshot(copy) == before

@@ -25,6 +25,18 @@ def _train(args, env=None, **kw):
     )
 
 
+def _assert_one_line_exit(args: list[str], message: str) -> str:
+    """``train.main(args)`` (in this process) exits with one line starting ``error: message``;
+    any other exception, a traceback for a user, fails the test."""
+    from affnav_sb3.train import main
+
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    line = str(e.value.code)
+    assert line.startswith("error: " + message) and "\n" not in line, line
+    return line
+
+
 def _common(tiny, logs, n=256):
     return [
         "--dataset",
@@ -43,30 +55,54 @@ def _common(tiny, logs, n=256):
     ]
 
 
-@pytest.mark.parametrize("algo", ["a2c", "ppo", "recurrent_ppo"])
-@pytest.mark.parametrize("extractor", ["omg", "rgb", "graph", "affor"])
+#: What each --extractor must build: the OMG extractor's two switches (graph readout, affordance
+#: branch), as in the paper's Table 3.
+SWITCHES = {
+    "omg": (True, True),
+    "rgb": (False, False),
+    "graph": (True, False),
+    "affor": (False, True),
+}
+ALGO_CLASSES = {"a2c": "A2C", "ppo": "PPO", "recurrent_ppo": "RecurrentPPO"}
+
+
+@pytest.mark.parametrize("algo", list(ALGO_CLASSES))
+@pytest.mark.parametrize("extractor", list(SWITCHES))
 def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path):
     from affnav_sb3.evaluate import evaluate
-    from affnav_sb3.train import build_parser, train
+    from affnav_sb3.extractors import OMGExtractor
+    from affnav_sb3.models import load_model
+    from affnav_sb3.train import main
 
-    args = build_parser().parse_args(
+    # One case trains the default frozen networks (auto); the rest use untrained ones.
+    auto = (algo, extractor) == ("a2c", "omg")
+    frozen = [] if auto else ["--classifier", "none", "--encoder", "none"]
+    main(
         [
             "--algo",
             algo,
             "--extractor",
             extractor,
             *_common(tiny_dataset, tmp_path),
+            *frozen,
             "-params",
             "n_steps:16",
             *(["batch_size:32"] if algo != "a2c" else []),
         ]
     )
-    result = train(args)
-    run = Path(result["run"])
-    assert result["timesteps"] >= 256
+    run = tmp_path / algo / "AffNav-AffordanceNav-v0_1"
     for name in ("config.yml", "best_model.zip", "evaluations.npz", "final_model.zip"):
         assert (run / name).is_file(), name
     assert list((run / "tb").rglob("events.out.tfevents.*"))
+    # The saved model is what was asked for: its algorithm, its extractor and the switches.
+    for name in ("best_model.zip", "final_model.zip"):
+        model = load_model(run / name)
+        assert type(model).__name__ == ALGO_CLASSES[algo], name
+        ext = model.policy.features_extractor
+        assert type(ext) is OMGExtractor
+        assert (ext.use_graph, ext.use_affordance) == SWITCHES[extractor]
+        assert model.affnav["algo"] == algo and model.affnav["extractor"] == extractor
+    assert model.num_timesteps >= 256
     res = evaluate(str(run / "best_model.zip"), "val", tiny_dataset, episodes=2)
     assert len(res["records"]) == 2
 
@@ -95,6 +131,7 @@ def test_resume_after_kill(tiny_dataset, tmp_path):
     assert A2C.load(run / "final_model.zip").num_timesteps >= 1200
     evals = np.load(run / "evaluations.npz")
     assert evals["timesteps"][-1] >= 1200 and len(evals["timesteps"]) >= 2
+    assert (np.diff(evals["timesteps"]) > 0).all()  # the killed stretch's evaluations dropped
     assert len(list((run / "tb").rglob("events.out.tfevents.*"))) >= 2
     assert len(list((run / "tb").iterdir())) == 1  # one TensorBoard curve
 
@@ -158,11 +195,18 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
         ),
     ],
 )
-def test_bad_input_is_one_line(extra, message, tiny_dataset, tmp_path):
+def test_bad_input_is_one_line(extra, message, tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _assert_one_line_exit(_common(tiny_dataset, tmp_path) + extra, message)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_bad_input_in_a_fresh_process(tiny_dataset, tmp_path):
+    # One case as users meet it: the interpreter's exit status and stderr, no traceback.
+    extra = ["-params", "policy_kwargs:__import__('pathlib').Path('pwned').touch()"]
     out = _train(_common(tiny_dataset, tmp_path) + extra, timeout=120, cwd=tmp_path)
-    assert out.returncode != 0
-    assert out.stderr.strip().splitlines()[-1].startswith("error: " + message)
-    assert "Traceback" not in out.stderr
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("error: policy_kwargs: ")
     assert not (tmp_path / "pwned").exists()
 
 
@@ -205,16 +249,15 @@ def test_policy_kwargs_refuses_code(text):
 def test_bad_yaml_and_missing_dataset(tiny_dataset, tmp_path):
     bad = tmp_path / "bad.yml"
     bad.write_text("AffNav/AffordanceNav-v0: [unclosed\n")
-    out = _train(_common(tiny_dataset, tmp_path) + ["-conf", str(bad)], timeout=120)
-    assert out.returncode != 0 and "Traceback" not in out.stderr
-    assert out.stderr.strip().splitlines()[-1].startswith("error: cannot read hyperparameters")
+    _assert_one_line_exit(
+        _common(tiny_dataset, tmp_path) + ["-conf", str(bad)], "cannot read hyperparameters"
+    )
     listed = tmp_path / "list.yml"
     listed.write_text("AffNav/AffordanceNav-v0: [1, 2]\n")
-    out = _train(_common(tiny_dataset, tmp_path) + ["-conf", str(listed)], timeout=120)
-    assert out.stderr.strip().splitlines()[-1].endswith("must be a mapping of hyperparameters")
-    out = _train(["--dataset", str(tmp_path / "none"), "--no-progress"], timeout=120)
-    assert "error: no dataset at" in out.stderr and "affnav_sb3.collect" in out.stderr
-    assert "Traceback" not in out.stderr
+    line = _assert_one_line_exit(_common(tiny_dataset, tmp_path) + ["-conf", str(listed)], "")
+    assert line.endswith("must be a mapping of hyperparameters")
+    line = _assert_one_line_exit(["--dataset", str(tmp_path / "none"), "--no-progress"], "")
+    assert line.startswith("error: no dataset at") and "affnav_sb3.collect" in line
 
 
 @pytest.mark.parametrize("algo", ["a2c", "ppo"])

@@ -6,21 +6,26 @@ so its pixels equal the live ones exactly.
 
 from __future__ import annotations
 
+import errno
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from affnav_sb3.atomic import atomic_path
+from affnav_sb3.atomic import atomic_path, build_lock, remove_temporaries
 from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.dataset.store import (
     DatasetError,
-    cache_root,
+    derived_roots,
     frame_paths,
     sha256_file,
     write_atomic,
 )
+from affnav_sb3.progress_log import ProgressLog
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -66,11 +71,14 @@ class LiveBackend:
 class CacheBackend:
     """Every agent state of a scene pre-rendered into ``frames/<scene>_<size>.*.npy`` arrays (in
     the dataset folder, or under ``$AFFNAV_CACHE``: :func:`~affnav_sb3.dataset.store.cache_root`),
-    memory-mapped, and checked against a SHA-256 sidecar. Missing scenes are rendered lazily."""
+    memory-mapped, and checked against a SHA-256 sidecar. Missing scenes are rendered lazily,
+    one writer per scene under a lock; a read-only dataset's own complete frames are read as
+    they are (:func:`~affnav_sb3.dataset.store.derived_roots`)."""
 
     def __init__(self, dataset: Path, size: int, detector_for, show_progress: bool = True):
         self.dataset = Path(dataset)
-        self.root = cache_root(dataset) / "frames"
+        self.roots = tuple(base / "frames" for base in derived_roots(dataset))
+        self.root = self.roots[0]
         self.size = size
         self.detector_for = detector_for  # record -> GroundTruthDetector
         self.show_progress = show_progress
@@ -108,20 +116,46 @@ class CacheBackend:
     def _load(self, record: dict) -> tuple[np.ndarray, ...]:
         name = record["scene"]
         if name not in self._open:
-            *paths, p_sha = self._paths(name)
+            # The sidecar is written last: where it exists, the frames are complete.
+            found = [
+                r for r in self.roots if frame_paths(self.dataset, name, self.size, r)[3].exists()
+            ]
+            folder = found[0] if found else self.root
+            *paths, p_sha = frame_paths(self.dataset, name, self.size, folder)
             key = str(paths[0].resolve())
             if key not in _VERIFIED:  # hash once per process; envs then share the memmaps
-                if not p_sha.is_file():
-                    self.build(record)
+                if not found:
+                    self._build_locked(record)
                 if p_sha.read_text().split() != [sha256_file(p) for p in paths]:
                     raise DatasetError(
                         f"frame cache {paths[0]} does not match {p_sha.name}; delete "
-                        f"{self.root} and rerun (frames are rebuilt lazily)"
+                        f"{p_sha.parent} and rerun (frames are rebuilt lazily)"
                     )
                 # Plain ndarray views of the maps: no np.memmap overhead on every frame read.
                 _VERIFIED[key] = tuple(np.load(p, mmap_mode="r").view(np.ndarray) for p in paths)
             self._open[name] = _VERIFIED[key]
         return self._open[name]
+
+    def _build_locked(self, record: dict) -> None:
+        """Render one scene under its lock: a parallel process waits, then reads the frames."""
+        *paths, p_sha = self._paths(record["scene"])
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            with build_lock(p_sha.with_suffix(".lock")):
+                if not p_sha.is_file():
+                    # Holding the lock, no live writer of this scene exists: what is left is
+                    # a killed render's.
+                    n = remove_temporaries(*paths, p_sha)
+                    if n:
+                        log.info("removed %d temporaries of an interrupted render of %s", n, p_sha)
+                    self.build(record)
+        except OSError as e:
+            if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
+                raise
+            raise DatasetError(
+                f"cannot write the frame cache {paths[0]} ({e.strerror}); set AFFNAV_CACHE to a "
+                "writable folder"
+            ) from None
 
     def view(self, record: dict, state: int) -> View:
         rgb, inst, det = self._load(record)
@@ -146,5 +180,8 @@ def render_frames(root: Path, sizes: list[int]) -> None:
     data = Dataset.load(root)
     for size in sizes:
         cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
-        for rec in tqdm(list(data.scenes.values()), desc=f"frames {size}px", unit="scene"):
+        records = list(data.scenes.values())
+        stages = ProgressLog(f"frame cache {size}px", len(records), log, unit="scene")
+        for rec in tqdm(records, desc=f"frames {size}px", unit="scene"):
             cache._load(rec)
+            stages.step(rec["scene"])

@@ -17,8 +17,8 @@ They live in the dataset folder beside ``detector.pt`` (76 MB for ``small``), no
 
 from __future__ import annotations
 
-import fcntl
 import json
+import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -26,11 +26,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from affnav_sb3.atomic import atomic_path
+from affnav_sb3.atomic import atomic_path, build_lock, remove_temporaries
 from affnav_sb3.dataset.detections import detector_for_scene
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
 from affnav_sb3.dataset.store import DatasetError, sha256_file, write_atomic
+from affnav_sb3.progress_log import ProgressLog
+
+log = logging.getLogger(__name__)
 
 #: The dataset's detector checkpoint, beside its other trained networks.
 CHECKPOINT = "detector.pt"
@@ -101,12 +104,15 @@ def write_detections(
         root, size, lambda r: detector_for_scene(r, data.tools), show_progress=progress
     )
     names = list(data.manifest["scenes"])
-    with open(folder / "write.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    stages = ProgressLog("learned detections", len(names), log, unit="scene")
+    with build_lock(folder / "write.lock"):
         for name in tqdm(names, desc="learned detections", unit="scene", disable=not progress):
             path = folder / f"{name}.npy"
             if path.with_suffix(".sha256").is_file():
+                stages.step(f"{name} (stored before)")
                 continue
+            # Holding the lock, no live writer exists: temporaries are a killed run's.
+            remove_temporaries(path, path.with_suffix(".sha256"))
             rgb = cache._load(data.scenes[name])[0]
             rows = np.empty((len(rgb), len(tools), 5), dtype=np.float32)
             for i in range(0, len(rgb), BATCH):
@@ -114,6 +120,8 @@ def write_detections(
             with atomic_path(path, ".npy") as tmp:
                 np.save(tmp, rows)
             write_atomic(path.with_suffix(".sha256"), sha256_file(path) + "\n")
+            stages.step(name)
+        remove_temporaries(folder / "meta.json")
         write_atomic(folder / "meta.json", json.dumps(meta, indent=1) + "\n")
     return folder
 
@@ -134,8 +142,8 @@ class LearnedDetections:
         ckpt = Path(checkpoint) if checkpoint else Path(data.root) / CHECKPOINT
         if not ckpt.is_file():
             raise DatasetError(
-                f"no detector checkpoint {ckpt}; train one with "
-                f"{train_hint(Path(data.root), ckpt)} (or use detector='gt')"
+                f"no detector checkpoint {ckpt} (collect trains it unless --no-detector); "
+                f"train one with {train_hint(Path(data.root), ckpt)} (or use detector='gt')"
             )
         self.folder = detections_dir(data.root, ckpt, size)
         meta = self.folder / "meta.json"
@@ -151,6 +159,10 @@ class LearnedDetections:
 
     def rows(self, scene: str, state: int) -> np.ndarray:
         """The ``(n_tools, 5)`` rows of one agent state."""
+        return np.array(self.scene_rows(scene)[state])
+
+    def scene_rows(self, scene: str) -> np.ndarray:
+        """The read-only ``(n_states, n_tools, 5)`` rows of every state of one scene."""
         if scene not in self._scenes:
             path = self.folder / f"{scene}.npy"
             if str(path) not in _VERIFIED:
@@ -163,7 +175,7 @@ class LearnedDetections:
                 # A plain ndarray view of the map: no np.memmap overhead on every row read.
                 _VERIFIED[str(path)] = np.load(path, mmap_mode="r").view(np.ndarray)
             self._scenes[scene] = _VERIFIED[str(path)]
-        return np.array(self._scenes[scene][state])
+        return self._scenes[scene]
 
 
 def default_noise() -> dict:

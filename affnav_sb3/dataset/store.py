@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import re
 import shutil
+import tempfile
 import warnings
 from pathlib import Path
 
-from affnav_sb3.atomic import write_atomic
+from affnav_sb3.atomic import atomic_path, umask, write_atomic
 
 FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 
@@ -40,6 +42,8 @@ MANIFEST_SCHEMA: dict[str, type] = {
     "generator_version": int,
     "format_version": int,
     "n_affordances": int,
+    "episodes_version": int,
+    "episodes": dict,  # per split: the fixed file's composition (dataset.episodes.composition)
     "scenes": list,
     "files": dict,
 }
@@ -51,6 +55,10 @@ _SHA256 = re.compile(r"[0-9a-f]{64}")
 DEFAULT_ROOT = Path(os.environ.get("AFFNAV_HOME", Path.home() / ".cache" / "affnav_sb3"))
 #: The preset that the env and the main job use when no dataset is given.
 DEFAULT_PRESET = "small"
+#: The derived caches of datasets that this user cannot write (see :func:`cache_root`).
+DERIVED_ROOT = DEFAULT_ROOT / "derived"
+_FALLBACK_NOTED: set[str] = set()
+log = logging.getLogger(__name__)
 
 
 class DatasetError(ValueError):
@@ -75,19 +83,46 @@ def rebuild_hint(root: Path, preset: str | None = None, fresh: bool = False) -> 
 
 
 def cache_root(root: str | os.PathLike[str]) -> Path:
-    """Where a dataset's derived caches (``frames/``, ``features/``) live: the dataset folder
-    itself, or ``$AFFNAV_CACHE/<name>-<manifest SHA-256>`` when ``AFFNAV_CACHE`` is set (a
-    bigger or faster disk, or a read-only dataset). Keyed by the manifest, so two versions of
-    a dataset never share a cache.
+    """Where a dataset's derived caches (``frames/``, ``features/``) and their build locks live:
+    the dataset folder itself, or ``$AFFNAV_CACHE/<name>-<manifest SHA-256>`` when
+    ``AFFNAV_CACHE`` is set (a bigger or faster disk). A dataset folder that this user cannot
+    write (a shared or read-only copy) gets :data:`DERIVED_ROOT` ``/<name>-<manifest SHA-256>``
+    instead: derived files can always be rebuilt, so they need not sit beside the data. Keyed by
+    the manifest, so two versions of a dataset never share a cache.
 
     :param root: the dataset folder.
     """
     root = Path(root).expanduser()
     base = os.environ.get("AFFNAV_CACHE")
-    if not base:
+    if not base and _writable(root):
         return root
     manifest = hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
-    return Path(base).expanduser() / f"{root.resolve().name}-{manifest[:16]}"
+    name = f"{root.resolve().name}-{manifest[:16]}"
+    if base:
+        return Path(base).expanduser() / name
+    out = DERIVED_ROOT / name
+    if str(root) not in _FALLBACK_NOTED:
+        _FALLBACK_NOTED.add(str(root))
+        log.info(
+            "%s is read-only: its derived caches go to %s (set AFFNAV_CACHE to move)", root, out
+        )
+    return out
+
+
+def derived_roots(root: str | os.PathLike[str]) -> tuple[Path, ...]:
+    """Where to look for a dataset's complete derived files, first to last: :func:`cache_root`,
+    then the dataset folder itself when the cache is elsewhere because the folder is read-only
+    (a dataset copied with its ``frames/`` and ``features/``, which are read as they are).
+
+    :param root: the dataset folder.
+    """
+    root = Path(root).expanduser()
+    first = cache_root(root)
+    return (first,) if first == root or _writable(root) else (first, root)
+
+
+def _writable(folder: Path) -> bool:
+    return os.access(folder, os.W_OK | os.X_OK)
 
 
 def frame_paths(
@@ -119,15 +154,50 @@ def dumps(obj) -> str:
 
 
 def write_scene(root: Path, name: str, record: dict) -> None:
-    """Write ``scenes/<name>/scene.json`` via a temporary folder and a rename."""
-    final = root / "scenes" / name
-    tmp = root / "scenes" / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    (tmp / "scene.json").write_text(dumps(record))
-    (tmp / "DONE").write_text(sha256_file(tmp / "scene.json"))
-    shutil.rmtree(final, ignore_errors=True)
-    os.replace(tmp, final)
+    """Write ``scenes/<name>/scene.json`` (and its ``DONE`` hash) into a temporary folder of this
+    writer's own, then rename it into place, so that parallel writers of one scene never share
+    a temporary. A writer that finds the scene already written, identical, by another process
+    keeps that one; a different or incomplete one is moved aside and replaced.
+
+    :param root: the dataset folder.
+    :param name: the scene name.
+    :param record: its ``scene.json`` content.
+    """
+    scenes = root / "scenes"
+    scenes.mkdir(parents=True, exist_ok=True)
+    final = scenes / name
+    tmp = Path(tempfile.mkdtemp(dir=scenes, prefix=f".{name}.", suffix=".tmp"))
+    try:
+        os.chmod(tmp, 0o777 & ~umask())  # mkdtemp's 0700 would hide the scene from other users
+        for f, text in (("scene.json", dumps(record)), ("DONE", None)):
+            with atomic_path(tmp / f) as t:
+                t.write_text(text if text is not None else sha256_file(tmp / "scene.json"))
+        for _ in range(100):  # each turn, another writer renamed a folder in between
+            try:
+                os.rename(tmp, final)  # fails when final exists (a non-empty folder)
+                return
+            except OSError:
+                if not final.exists():
+                    continue
+            if scene_complete(root, name) and _same_scene(final, tmp):
+                return  # the other writer wrote the same scene: keep it
+            old = Path(tempfile.mkdtemp(dir=scenes, prefix=f".{name}.", suffix=".old"))
+            try:
+                os.rename(final, old / name)  # aside, atomically; then ours goes in
+            except FileNotFoundError:
+                pass
+            finally:
+                shutil.rmtree(old, ignore_errors=True)
+        raise OSError(f"cannot write {final}: other writers keep replacing it")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _same_scene(a: Path, b: Path) -> bool:
+    try:
+        return all((a / f).read_bytes() == (b / f).read_bytes() for f in ("scene.json", "DONE"))
+    except OSError:  # moved aside by a third writer meanwhile
+        return False
 
 
 def scene_complete(root: Path, name: str) -> bool:
@@ -173,6 +243,7 @@ def load_manifest(root: Path, verify: bool = True) -> dict:
 
     :raises DatasetError: naming the missing or mismatching file and the command that fixes it.
     """
+    from affnav_sb3.dataset.episodes import EPISODES_VERSION
     from affnav_sb3.world.floorplans import GENERATOR_VERSION
 
     root = Path(root)
@@ -196,6 +267,13 @@ def load_manifest(root: Path, verify: bool = True) -> dict:
             f"{root} has format/generator version {manifest.get('format_version')}/"
             f"{manifest.get('generator_version')}, this affnav_sb3 needs {FORMAT_VERSION}/"
             f"{GENERATOR_VERSION}; {rebuild_hint(root, preset, fresh=True)}"
+        )
+    if manifest.get("episodes_version", 1) != EPISODES_VERSION:
+        # Only the episode files differ: --resume keeps the scenes and rewrites them.
+        raise DatasetError(
+            f"{root} has val/test episodes of version {manifest.get('episodes_version', 1)} "
+            f"(not balanced by manipulation), this affnav_sb3 needs {EPISODES_VERSION}; "
+            f"{rebuild_hint(root, preset)} (keeps its scenes, rewrites the episodes in seconds)"
         )
     # An earlier collect skipped files by their absolute path, so under a hidden folder (~/.cache,
     # the default) it hashed none. Only there is an empty "files" accepted, with the scenes

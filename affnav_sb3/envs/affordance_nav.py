@@ -51,6 +51,8 @@ EXTRA_KEYS = ("depth", "segmentation")
 DETECTORS = ("learned", "gt", "noisy")
 REWARD_NEAREST, REWARD_OTHER, STEP_PENALTY = 5.0, 4.0, -0.01
 MAX_STEPS = {"default": 100, "LivingRoom": 200}
+#: ``sampling=``: how train episodes are drawn (the paper does not say).
+SAMPLINGS = ("manipulation", "scene")
 
 
 def detector_kwargs(choice: str, dataset: str | Path) -> dict:
@@ -115,6 +117,14 @@ class AffordanceNavEnv(gym.Env):
     :param detector_noise: with ``detector="noisy"``, a :class:`DetectorNoise` or its kwargs
         (default: the learned detector's measured rates, ``dataset/data/detector_noise.json``).
     :param scenes: restrict to these scene names (e.g. for a per-room study).
+    :param sampling: how ``split="train"`` draws an episode. ``"manipulation"`` (default): a
+        manipulation uniformly, then one of its affordances uniformly, then a scene that affords
+        it (with a start), so that Heat and Cool, which few scenes afford, are trained as often as
+        Put; ``"scene"``: a scene uniformly, then one of its affordances (the earlier default,
+        about Put 54%, Store 32%, Wash 8%, Cool 4%, Heat 3% of episodes on ``small``). The paper
+        does not say how it samples training episodes; it weights the manipulations equally in
+        its evaluation (ALL is their unweighted mean), which the default follows. Either way the
+        start state is uniform over the reachable positions that are not target places.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -132,7 +142,10 @@ class AffordanceNavEnv(gym.Env):
         detector_noise=None,
         scenes: list[str] | None = None,
         render_mode: str | None = None,
+        sampling: str = "manipulation",
     ):
+        if sampling not in SAMPLINGS:
+            raise ValueError(f"Unknown sampling {sampling!r}; valid: {', '.join(SAMPLINGS)}")
         if split not in SPLITS:
             raise ValueError(f"Unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
         if backend not in BACKENDS:
@@ -183,6 +196,23 @@ class AffordanceNavEnv(gym.Env):
             ]
             for n in names
         }
+        self.sampling = sampling
+        # sampling="manipulation": manipulation -> its affordances -> the scenes that afford each
+        # (with a start), in dataset order so that a seed gives the same draws on every machine.
+        self._aff_scenes: dict[str, list[str]] = {}
+        for n in names:
+            for a in self._train_choices[n]:
+                self._aff_scenes.setdefault(a, []).append(n)
+        self._manip_affs: dict[str, list[str]] = {}
+        for a in self.data.affordances:
+            if a in self._aff_scenes:
+                m = self.data.scenes[self._aff_scenes[a][0]]["affordance_pairs"][a][0]
+                self._manip_affs.setdefault(m, []).append(a)
+        self._manips = [m for m in MANIPULATIONS if m in self._manip_affs]
+        if split == "train" and not self._manips:
+            raise ValueError(
+                f"no train scene of {root} ({', '.join(names)}) affords an episode with a start"
+            )
         self.episodes = [e for e in self.data.episodes.get(split, []) if e["scene"] in names]
         self._cursor = 0
         self.backend = (
@@ -271,16 +301,20 @@ class AffordanceNavEnv(gym.Env):
         if seed is not None:  # a seeded reset restarts the walk through the fixed episodes
             self._cursor = 0
         if self.split == "train":
-            names = self.scene_names
+            rng = self.np_random
             aff = options.get("affordance")
+            if aff is None and self.sampling == "manipulation":
+                affs = self._manip_affs[self._manips[int(rng.integers(len(self._manips)))]]
+                aff = affs[int(rng.integers(len(affs)))]
             if aff is not None:
-                names = [n for n in names if aff in self._train_choices[n]]
+                names = self._aff_scenes.get(aff)
                 if not names:
                     self._unknown_affordance(aff)
-            name = names[int(self.np_random.integers(len(names)))]
-            if aff is None:
+                name = names[int(rng.integers(len(names)))]
+            else:  # sampling="scene"
+                name = self.scene_names[int(rng.integers(len(self.scene_names)))]
                 choices = self._train_choices[name]
-                aff = choices[int(self.np_random.integers(len(choices)))]
+                aff = choices[int(rng.integers(len(choices)))]
             self.episode = sample_episode(
                 self.data.scenes[name],
                 aff,

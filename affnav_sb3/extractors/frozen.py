@@ -244,6 +244,9 @@ class FrozenFeatures:
 
     frozen_networks: dict[str, FrozenModule]
     frozen_layouts: dict[str, dict[str, tuple[int, ...]]]
+    #: Whether the extractor reads the frame only through its frozen networks: then, once every
+    #: network reads a table, the frame is unread (:meth:`unread_keys`).
+    frame_only_through_frozen: bool = False
 
     def _init_frozen(
         self, networks: dict[str, FrozenModule], image_shape: Sequence[int], cache_size: int
@@ -308,6 +311,15 @@ class FrozenFeatures:
         else:
             self._tables.pop(name, None)
 
+    def unread_keys(self) -> tuple[str, ...]:
+        """Observation keys that ``forward`` does not read as things stand: the frame, when it is
+        read only through frozen networks and every one of them reads a table. A policy may
+        leave these keys out before ``preprocess_obs`` (:class:`affnav_sb3.policies.AffNavPolicy`
+        does), which spares the uint8-to-float conversion of every frame."""
+        if not self.frame_only_through_frozen or set(self.frozen_layouts) - set(self._tables):
+            return ()
+        return (getattr(self, "rgb_key", "rgb"),)
+
     def _weights_loaded(self, module: nn.Module, incompatible: Any) -> None:
         self._weights_pending = False
         self._keys.clear()
@@ -329,7 +341,7 @@ class FrozenFeatures:
                 if index is None:
                     index = obs[FRAME_KEY].reshape(-1).to(th.int64).cpu().numpy()
                 rows = th.from_numpy(np.asarray(table[index], dtype=np.float32))
-                rows = rows.to(obs[rgb_key].device)
+                rows = rows.to(obs[FRAME_KEY].device)  # the frame may be left out
                 parts, start = {}, 0
                 for key, shape in layout.items():
                     n = int(np.prod(shape))
@@ -337,10 +349,15 @@ class FrozenFeatures:
                     start += n
                 out[name] = parts
             else:
-                values = self._caches[name](
-                    obs[rgb_key],
-                    lambda x, n=name: [v.contiguous() for v in self.network_outputs(n, x).values()],
-                )
+                # Frozen networks run in float32 even under a bf16 autocast: their outputs are
+                # the same as the tables' rows, and the memo stores float32.
+                with th.autocast(obs[rgb_key].device.type, enabled=False):
+                    values = self._caches[name](
+                        obs[rgb_key],
+                        lambda x, n=name: [
+                            v.contiguous().float() for v in self.network_outputs(n, x).values()
+                        ],
+                    )
                 out[name] = dict(zip(layout, values, strict=True))
         return out
 

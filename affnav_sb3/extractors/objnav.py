@@ -128,6 +128,8 @@ class BaselineFeatures(FrozenFeatures, BaseFeaturesExtractor):
     :meth:`extra_parts`. The semantic branch and the RGB head are built as in
     :class:`~affnav_sb3.extractors.omg.OMGExtractor`, so BASELINE means one thing everywhere."""
 
+    frame_only_through_frozen = True  # every stream reads frozen outputs, none the frame
+
     def _init_baseline(
         self,
         observation_space: spaces.Dict,

@@ -240,6 +240,7 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         self.use_graph, self.use_affordance = bool(use_graph), bool(use_affordance)
         self.uses_gcn = self.use_graph or self.use_affordance
         self.rgb_branch = rgb_branch
+        self.frame_only_through_frozen = rgb_branch != "cnn"
         if not 1 <= int(appearance_stage) <= 4:
             raise ValueError(f"appearance_stage must be 1-4, got {appearance_stage}")
         self.appearance_stage = int(appearance_stage)

@@ -26,6 +26,7 @@ simulator); pixels of floor and walls carry no label and are ignored by the loss
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -46,6 +47,7 @@ from affnav_sb3.perception.manipulation import (
     save_atomic,
 )
 from affnav_sb3.perception.resnet import ResNet18
+from affnav_sb3.progress_log import ProgressLog
 
 CHECKPOINT_FORMAT = "affnav_sb3.interaction_landscape"
 CHECKPOINT_VERSION = 1
@@ -405,6 +407,8 @@ def train_landscape(
     bar = tqdm(
         total=total, desc="interaction landscape", unit="step", disable=not progress, mininterval=1
     )
+    # Without a terminal the bar is unseen: one line per epoch with the time left instead.
+    stages = ProgressLog("interaction landscape", epochs, logging.getLogger(__name__))
     for epoch in range(epochs):
         model.train()
         order = th.randperm(len(x), generator=gen)
@@ -444,6 +448,7 @@ def train_landscape(
             best_map, best_epoch, best_ap = score, epoch, ap
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         bar.set_postfix(epoch=epoch + 1, loss=f"{loss_sum / seen:.4f}", best_map=f"{best_map:.3f}")
+        stages.step(f"train loss {loss_sum / seen:.4f}, val mAP {val_map:.3f}")
     bar.close()
 
     if best_state is not None:

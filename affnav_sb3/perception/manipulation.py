@@ -20,6 +20,7 @@ attribute keeps the name ``n_manipulations``.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 import time
@@ -34,6 +35,7 @@ from torch.nn import functional as F
 
 from affnav_sb3.atomic import atomic_path
 from affnav_sb3.perception.resnet import ResNet18
+from affnav_sb3.progress_log import ProgressLog
 
 CHECKPOINT_FORMAT = "affnav_sb3.manipulation_classifier"
 CHECKPOINT_VERSION = 1
@@ -192,6 +194,10 @@ def save_atomic(payload: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     with atomic_path(path) as tmp:
         th.save(payload, tmp)
+    # Its SHA-256 record (sha256sum format), which reusers check (affnav_sb3.resolve): a file
+    # corrupted later fails the check instead of loading as other weights.
+    with atomic_path(path.with_name(path.name + ".sha256")) as tmp:
+        tmp.write_text(f"{checkpoint_sha256(path)}  {path.name}\n")
     return path
 
 
@@ -380,6 +386,9 @@ def train_classifier(
     best_ap = np.full(n_d, np.nan)
     start = time.perf_counter()
     bar = tqdm(total=total_steps, desc="manipulation classifier", disable=not progress)
+    # Without a terminal the bar is unseen: one line per epoch with the time left instead.
+    what = "manipulation classifier" if task == "manipulation" else "generic encoder"
+    stages = ProgressLog(what, epochs, logging.getLogger(__name__))
     for epoch in range(epochs):
         model.train()
         order = th.randperm(len(x), generator=gen)
@@ -419,6 +428,7 @@ def train_classifier(
             best_map, best_epoch, best_ap = score, epoch, ap
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         bar.set_postfix(epoch=epoch + 1, loss=f"{loss_sum / seen:.4f}", best_map=f"{best_map:.3f}")
+        stages.step(f"train loss {loss_sum / seen:.4f}, val mAP {val_map:.3f}")
     bar.close()
 
     if best_state is not None:

@@ -47,6 +47,7 @@ from affnav_sb3.perception.manipulation import (
     load_classifier,
     save_atomic,
 )
+from affnav_sb3.progress_log import ProgressLog
 
 log = logging.getLogger(__name__)
 DEFAULTS = {
@@ -228,6 +229,7 @@ def train(
         disable=not progress,
         mininterval=2,
     )
+    stages = ProgressLog("detector", epochs, log, done=state["epoch"], enabled=True)
     for epoch in range(state["epoch"], epochs):
         model.train()
         rng = np.random.default_rng([config["seed"], epoch])  # a resumed epoch draws the same
@@ -263,13 +265,10 @@ def train(
                 "seconds": time.time() - t0,
             }
         )
-        log.info(
-            "epoch %d: focal %.3f box %.3f val mAP %.3f mAP50 %.3f",
-            epoch + 1,
-            focal_mean,
-            l1_mean,
-            m["map"],
-            m["map50"],
+        # One line per epoch, with the time left: the bar is unseen without a terminal.
+        stages.step(
+            f"focal {focal_mean:.3f} box {l1_mean:.3f} val mAP {m['map']:.3f} "
+            f"mAP50 {m['map50']:.3f}"
         )
         if m["map"] > state["best_map"]:
             state["best_map"] = m["map"]
@@ -434,6 +433,7 @@ def main(argv: list[str] | None = None) -> Path:
             save_detector(model, args.out, metrics)
             write_sheet(model, val_set, args.out.with_suffix(".png"))
             partial.unlink(missing_ok=True)
+            partial.with_name(partial.name + ".sha256").unlink(missing_ok=True)  # its record
         write_atomic(report, json.dumps(_plain(metrics), indent=1) + "\n")
         if not args.no_precompute:
             folder = write_detections(

@@ -12,6 +12,7 @@ the labels are multi-hot (one sigmoid per manipulation); a frame with none is th
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -124,13 +125,19 @@ def run(argv: list[str] | None, task: str) -> None:
             f"error: no dataset at {args.dataset}; build one with: python -m "
             f"affnav_sb3.collect --preset small --out {args.dataset}"
         )
-    if task == "manipulation":
-        names, labeller = list(MANIPULATIONS), None
-    else:
-        names = object_type_names(args.dataset)
-        labeller = object_labeller(names)
-    x, y = frames_and_labels(args.dataset, "train", args.train_frames, args.seed, labeller)
-    vx, vy = frames_and_labels(args.dataset, "val", args.val_frames, args.seed + 1, labeller)
+    from affnav_sb3.dataset.store import DatasetError
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:  # a corrupt or truncated dataset file: one line naming it and the command that fixes it
+        if task == "manipulation":
+            names, labeller = list(MANIPULATIONS), None
+        else:
+            names = object_type_names(args.dataset)
+            labeller = object_labeller(names)
+        x, y = frames_and_labels(args.dataset, "train", args.train_frames, args.seed, labeller)
+        vx, vy = frames_and_labels(args.dataset, "val", args.val_frames, args.seed + 1, labeller)
+    except DatasetError as e:
+        sys.exit(f"error: {str(e).splitlines()[0]}")
     print(
         f"{len(x)} train / {len(vx)} val frames; {len(names)} outputs, mean positive share "
         f"{float(y.mean()):.3f}"

@@ -20,6 +20,9 @@ from affnav_sb3.world.build import build_scene  # noqa: E402
 from affnav_sb3.world.grid import NavGrid  # noqa: E402
 from affnav_sb3.world.scene import AgentState, Scene  # noqa: E402
 
+#: The largest view side: 8 views of 2048 px are about 100 MB of pixels.
+MAX_RESOLUTION = 2048
+
 
 def draw_map(scene: Scene, grid: NavGrid, ax, highlight=None) -> None:
     """Draw the top-down map on a matplotlib axis.
@@ -64,8 +67,24 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("floorplan", help="e.g. FloorPlan1, FloorPlan201")
     ap.add_argument("--variant", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("scene_views"))
-    ap.add_argument("--resolution", type=int, default=128)
+    ap.add_argument(
+        "--resolution",
+        type=int,
+        default=128,
+        help=f"side of the egocentric views in pixels, 1 to {MAX_RESOLUTION}",
+    )
     args = ap.parse_args(argv)
+    # pybullet aborts the whole process (std::bad_alloc) on a negative size: check it first.
+    if not 1 <= args.resolution <= MAX_RESOLUTION:
+        ap.exit(
+            2,
+            f"error: --resolution {args.resolution}: must be an integer from 1 to "
+            f"{MAX_RESOLUTION} pixels (default 128)\n",
+        )
+    if args.variant < 0:
+        ap.exit(2, f"error: --variant {args.variant}: must be an integer >= 0 (default 0)\n")
+    if args.out.exists() and not args.out.is_dir():
+        ap.exit(2, f"error: --out {args.out} is a file; give a folder for the PNGs\n")
     try:
         scene = build_scene(args.floorplan, args.variant)
     except ValueError as e:
