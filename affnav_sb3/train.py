@@ -12,6 +12,7 @@ trains and hashes what it names; :mod:`affnav_sb3.run_folder` claims the folder.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -51,6 +52,7 @@ from affnav_sb3.spec import (
     ENV_ID,
     EXTRACTORS,
     FEATURES,
+    RESUMABLE,
     VEC_ENVS,
     RunSpec,
     load_hyperparams,
@@ -325,6 +327,29 @@ def check_resume(run: Path, spec: RunSpec) -> Path:
     return ckpt
 
 
+def resume_spec(run: Path, given: RunSpec, defaults: RunSpec | None = None) -> RunSpec:
+    """The spec that ``--resume`` compares and continues with: ``given``, where every field
+    equal to its value in ``defaults`` (the spec that no flag gives) is taken from the run's
+    stored spec instead, so that ``train --resume`` needs no flag repeated; the fields that were
+    passed are then compared by :func:`check_resume` (a flag passed with its default value
+    counts as not passed). With ``defaults`` None, ``given`` as is.
+
+    :param run: the run folder.
+    :param given: the spec of the command line.
+    :param defaults: the spec of the same command line with no optional flag.
+    """
+    if defaults is None:
+        return given
+    stored = stored_spec(run / "config.yml")
+    unset = {
+        f.name: getattr(stored, f.name)
+        for f in dataclasses.fields(RunSpec)
+        if f.name not in (*RESUMABLE, "dataset")
+        and getattr(given, f.name) == getattr(defaults, f.name)
+    }
+    return dataclasses.replace(given, **unset)
+
+
 def _shown(value: Any) -> str:
     return "(unset)" if value is None else str(value)
 
@@ -451,12 +476,15 @@ def run(
     tensorboard_log: Path | None = None,
     progress: bool = False,
     resume: bool = False,
+    resume_defaults: RunSpec | None = None,
 ) -> dict:
     """Train (or resume) one run of ``spec``; return its ``result.json`` content.
 
     :param log_folder: ``-f``: runs go to ``log_folder/<algo>/<env>_<n>``.
     :param tensorboard_log: ``-tb``; None: the run folder's ``tb``.
     :param resume: continue the latest run, which must have been started with the same spec.
+    :param resume_defaults: with ``resume``, the spec that no flag gives: fields of ``spec``
+        equal to it are read from the stored spec (see :func:`resume_spec`).
     """
     preflight(spec)
     _check_folders(Path(log_folder), tensorboard_log)
@@ -464,7 +492,10 @@ def run(
     claimed = (run_folder.latest if resume else run_folder.claim)(log_folder, spec.algo, spec.env)
     try:
         path = claimed.path
-        ckpt = check_resume(path, spec) if resume else None
+        ckpt = None
+        if resume:
+            spec = resume_spec(path, spec, resume_defaults)
+            ckpt = check_resume(path, spec)
         resolved = resolve(spec, progress)
         tb = str(tensorboard_log or path / "tb")
         model, evaluator, wall = learn(spec, path, resolved, ckpt, tb, progress)
@@ -486,7 +517,13 @@ def run(
 def train(args: argparse.Namespace) -> dict:
     """Run the parsed command line (see :func:`run`)."""
     spec = spec_from_args(args)
-    return run(spec, args.log_folder, args.tensorboard_log, _show_progress(args), args.resume)
+    defaults = None
+    if args.resume:  # what the command line gives when no optional flag is passed
+        bare = ["--algo", args.algo, "--env", args.env]
+        bare += ["-conf", str(args.conf_file)] if args.conf_file else []
+        defaults = spec_from_args(build_parser().parse_args(bare))
+    progress = _show_progress(args)
+    return run(spec, args.log_folder, args.tensorboard_log, progress, args.resume, defaults)
 
 
 def main(argv: list[str] | None = None) -> None:

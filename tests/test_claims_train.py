@@ -146,7 +146,7 @@ def test_train_baseline_extractors_end_to_end(extractor, tiny_dataset, tmp_path)
     extra = ["--landscape", "none"] if extractor == "intexp" else []
     run = _train(tiny_dataset, tmp_path, 64, "--encoder", "none", "--extractor", extractor, *extra)
     cfg = yaml.safe_load((run / "config.yml").read_text())
-    assert cfg["extractor"] == extractor
+    assert cfg["spec"]["extractor"] == extractor
     assert len(_evaluations(run)["timesteps"]) == 2  # val evaluations ran through it
     for name in ("best_model.zip", "final_model.zip"):
         model = load_model(run / name)

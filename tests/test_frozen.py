@@ -17,7 +17,6 @@ import yaml
 
 import affnav_sb3  # noqa: F401
 from affnav_sb3.dataset.episodes import stratified_subset
-from affnav_sb3.dataset.store import DatasetError
 from affnav_sb3.extractors import OMGExtractor
 from affnav_sb3.graph import MANIPULATIONS, OMGraph
 from affnav_sb3.models import UsageError, check_dataset
@@ -274,13 +273,6 @@ def test_trained_model_holds_its_checkpoints_and_describes_itself(
     assert {r["scene"] for r in there["records"]} and not data.exists()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=DatasetError,
-    reason="a model records its detector as an absolute path into the dataset "
-    "(detector_checkpoint), so after the dataset moves evaluate's default (the model's own "
-    "detector) looks for the old folder; --detector auto works",
-)
 def test_evaluate_follows_the_models_detector_after_the_dataset_moves(
     tiny_dataset, tmp_path, monkeypatch
 ) -> None:
@@ -433,7 +425,9 @@ def test_a_model_refuses_a_dataset_with_another_graph(
         )
     resume = ["--dataset", str(other), "-f", str(small_run.parent.parent), "--resume"]
     resume += [*UNTRAINED, "--detector", "gt", "--no-progress", "-n", "96"]
-    with pytest.raises(SystemExit, match=f"^error: the model was trained on a dataset with {what}"):
+    # --resume compares the dataset's identity first: the edited copy is another dataset.
+    refused = f"^error: (the model was trained on a dataset with {what}|--resume: .* was trained "
+    with pytest.raises(SystemExit, match=refused + "on another dataset)"):
         train_main(resume)
     assert not list(small_run.glob("checkpoints/model_96_steps.zip"))  # nothing trained
 
@@ -454,9 +448,12 @@ def test_a_model_refuses_another_observation_space(small_run, tiny_dataset) -> N
         agent.bind(env)
     resume = ["--dataset", str(tiny_dataset), "-f", str(small_run.parent.parent), "--resume"]
     resume += [*UNTRAINED, "--detector", "gt", "--no-progress", "-n", "96"]
-    # (SB3's own check, on loading the checkpoint with the env, says it first here)
+    # --resume compares the run's spec first (its env kwargs); SB3's own check, on loading the
+    # checkpoint with the env, or ours would say it otherwise.
     with pytest.raises(
-        SystemExit, match="^error: .*[Oo]bservation spaces? .*(differ|do not match)"
+        SystemExit,
+        match="^error: (.*[Oo]bservation spaces? .*(differ|do not match)|--resume: .* was "
+        "started with .*--env-kwargs \\{\\}; pass that, not .*--env-kwargs \\{'image_size': 32\\})",
     ):
         train_main([*resume, "--env-kwargs", "image_size:32"])
     # Its own dataset and space are accepted: the check itself, then a real evaluation.

@@ -4,6 +4,7 @@ that introduced it."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import zipfile
 from pathlib import Path
@@ -15,7 +16,7 @@ import yaml
 
 from affnav_sb3.models import UsageError, dataset_identity
 from affnav_sb3.spec import RunSpec, make_spec, spec_differences, stored_spec
-from affnav_sb3.train import build_parser, check_resume, spec_from_args, train
+from affnav_sb3.train import build_parser, check_resume, resume_spec, spec_from_args, train
 
 
 def _cli(*argv: str) -> RunSpec:
@@ -161,6 +162,19 @@ def test_resume_refuses_each_differing_field(flags: list[str], named: str, tmp_p
         check_resume(run, _cli(*base, *params, *flags))
     assert str(e.value).startswith(f"--resume: {run} was started with "), str(e.value)
     assert named in str(e.value)
+
+
+def test_resume_needs_no_flag_repeated(tiny_dataset, tmp_path: Path) -> None:
+    """``train --resume`` alone continues with the stored spec; a flag passed is compared."""
+    started = ["--extractor", "rgb", "--features", "live", "--n-envs", "2", "--seed", "3"]
+    stored = _cli(*started, "-params", "n_steps:16", "--dataset", str(tiny_dataset))
+    run = _stored_run(tmp_path, stored, tiny_dataset)
+    spec = resume_spec(run, _cli("-n", "999", "--dataset", str(tiny_dataset)), _cli())
+    assert spec == dataclasses.replace(stored, n_timesteps=999)
+    assert check_resume(run, spec).name == "model_64_steps.zip"
+    given = resume_spec(run, _cli("--extractor", "graph", "--dataset", str(tiny_dataset)), _cli())
+    with pytest.raises(UsageError, match="--extractor rgb; pass that, not --extractor graph"):
+        check_resume(run, given)
 
 
 def test_resume_accepts_a_longer_budget_and_a_moved_dataset(tiny_dataset, tmp_path) -> None:

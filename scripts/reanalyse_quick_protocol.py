@@ -1,0 +1,63 @@
+"""Re-test the committed quick-protocol runs against BASELINE, clustered by scene and floorplan.
+
+    python scripts/reanalyse_quick_protocol.py [--runs results/experiments/runs]
+        [--episodes results/experiments/test_episodes_v1.json] [--out FILE]
+
+The runs in ``results/experiments/runs/`` were evaluated on ``small``'s version-1 test file,
+whose records hold no scene. ``test_episodes_v1.json`` maps each episode id to its scene and
+floorplan (see its ``_source``); this script adds them to the records, checks that every run
+has all 1000 episodes, and prints, for each model against BASELINE (3 seeds each), the output of
+:func:`affnav_sb3.metrics.compare` for SR and SPL, per episode and macro: the difference, the
+per-episode p, the p clustered by scene and by floorplan, and the seeds x scenes interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+
+from affnav_sb3.metrics import compare
+
+
+def load_runs(runs: Path, episodes: Path) -> dict[str, list[list[dict]]]:
+    """Every run's sampled test records, with scene and floorplan added, by model name."""
+    where = {i: (s, f) for i, s, f in json.loads(episodes.read_text())["episodes"]}
+    out: dict[str, list[list[dict]]] = collections.defaultdict(list)
+    for path in sorted(runs.glob("*_s[0-9]*.json")):
+        run = json.loads(path.read_text())
+        records = [
+            {**r, "scene": where[r["episode_id"]][0], "floorplan": where[r["episode_id"]][1]}
+            for r in run["test_sampled"]
+        ]
+        if len(records) != len(where):
+            raise SystemExit(f"error: {path} has {len(records)} test records, not {len(where)}")
+        out[path.stem.rsplit("_s", 1)[0]].append(records)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, default=Path("results/experiments/runs"))
+    ap.add_argument(
+        "--episodes", type=Path, default=Path("results/experiments/test_episodes_v1.json")
+    )
+    ap.add_argument("--out", type=Path, help="also write the lines to this file")
+    args = ap.parse_args()
+    runs = load_runs(args.runs, args.episodes)
+    lines = []
+    for name in sorted(runs):
+        if name == "BASELINE":
+            continue
+        for key in ("success", "spl"):
+            for average in ("episode", "macro"):
+                c = compare(runs[name], runs["BASELINE"], key=key, average=average)
+                lines.append(f"{name} − BASELINE, {c.line()}")
+    print("\n".join(lines))
+    if args.out:
+        args.out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
