@@ -263,4 +263,8 @@ def test_train_records_its_detector_and_evaluate_and_resume_follow_it(tiny_datas
     res = evaluate(str(gt / "final_model.zip"), "val", tiny_dataset, episodes=2)
     assert len(res["records"]) == 2
     with pytest.raises(UsageError, match="was started with --detector gt; pass that"):
-        run(tmp_path / "gt", "--resume")  # the default, auto, is not what it started with
+        run(tmp_path / "gt", "--resume", "--detector", "noisy")  # another detector is refused
+    # With no --detector, a resume continues with the one the run started with.
+    resumed = run(tmp_path / "gt", "--resume", "-n", "96")
+    assert resumed == gt
+    assert ModelAgent(gt / "final_model.zip").detector == {"detector": "gt"}

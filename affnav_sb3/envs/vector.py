@@ -2,8 +2,8 @@
 
 :class:`AffordanceNavVecEnv` returns exactly what ``make_vec_env`` returns for N copies of
 :class:`~affnav_sb3.envs.affordance_nav.AffordanceNavEnv` with the same seeds (observations,
-rewards, dones and infos, auto-reset and ``terminal_observation`` included; the ``episode``
-entry comes from SB3's ``VecMonitor``, as ``Monitor`` gives it). The Gymnasium env stays the
+rewards, dones and infos, auto-reset and ``terminal_observation`` included, and the ``episode``
+entry that SB3's ``Monitor`` adds, computed the same way). The Gymnasium env stays the
 reference: the vector env holds N of them, and every step that ends an episode (``Done``, or the
 step limit) and every reset runs the env's own code. What it batches is the common step, a move:
 one gather in a table of every state's successors over the split, then the frame, detection and
@@ -18,7 +18,7 @@ applies and ``DummyVecEnv`` elsewhere.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -209,7 +209,6 @@ def make_train_env(
     seed: int,
     env_kwargs: dict[str, Any],
     vec_env: str = "auto",
-    wrapper: Callable | None = None,
 ) -> VecEnv:
     """The training ``VecEnv``: :class:`AffordanceNavVecEnv` where it applies
     (``vec_env`` ``auto`` or ``vector`` on the cache backend), else ``make_vec_env`` with
@@ -220,7 +219,6 @@ def make_train_env(
     :param seed: env ``i`` is seeded ``seed + i``, as ``make_vec_env`` does.
     :param env_kwargs: the env's keyword arguments.
     :param vec_env: one of :data:`VEC_ENVS`.
-    :param wrapper: an optional ``wrapper_class`` of ``make_vec_env`` (forces a per-env route).
     """
     if vec_env not in VEC_ENVS:
         raise ValueError(f"unknown vec_env {vec_env!r}; valid: {', '.join(VEC_ENVS)}")
@@ -233,12 +231,11 @@ def make_train_env(
         creator is AffordanceNavEnv
         and merged.get("backend", "cache") == "cache"
         and not merged.get("extra_keys")
-        and wrapper is None
     )
     if vec_env == "vector" and not batchable:
         raise ValueError(
-            "vec_env='vector' needs the AffNav env on the cache backend with no extra keys or "
-            "wrapper; use vec_env='dummy'"
+            "vec_env='vector' needs the AffNav env on the cache backend with no extra keys; "
+            "use vec_env='dummy'"
         )
     if vec_env in ("vector", "auto") and batchable:
         env = AffordanceNavVecEnv(n_envs, merged)
@@ -253,7 +250,6 @@ def make_train_env(
         seed=seed,
         vec_env_cls=cls,
         env_kwargs=env_kwargs,
-        wrapper_class=wrapper,
     )
 
 
