@@ -26,7 +26,7 @@ from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 DTYPES = ("auto", "bf16", "fp32")
 
 
-def resolve_dtype(choice: str, device: str = "cpu") -> str:
+def resolve_dtype(choice: str) -> str:
     """``bf16`` or ``fp32`` for a ``dtype`` choice.
 
     ``auto`` is ``fp32``: on the OMG model, whose matrices are at most 1185 x 512, bf16 autocast
@@ -34,7 +34,6 @@ def resolve_dtype(choice: str, device: str = "cpu") -> str:
     bf16 kernels save; ``benchmarks/README.md``). ``bf16`` opts in.
 
     :param choice: one of :data:`DTYPES`.
-    :param device: the torch device of the model (kept for a device-dependent ``auto``).
     """
     if choice not in DTYPES:
         raise ValueError(f"unknown dtype {choice!r}; valid: {', '.join(DTYPES)}")

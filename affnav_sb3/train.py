@@ -288,7 +288,7 @@ def policy_of(spec: RunSpec, extractor_kwargs: dict) -> tuple[Any, dict]:
     extra = parse_policy_kwargs(extra) if isinstance(extra, str) else dict(extra)
     kwargs = {**extractor_kwargs, **extra}
     if spec.policy == "MultiInputPolicy":  # ours: bf16 features, unread frames left out
-        kwargs["bf16"] = resolve_dtype(spec.dtype, spec.device) == "bf16"
+        kwargs["bf16"] = resolve_dtype(spec.dtype) == "bf16"
         return AffNavPolicy, kwargs
     return spec.policy, kwargs
 
