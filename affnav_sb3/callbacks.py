@@ -31,6 +31,27 @@ from affnav_sb3.rollout import model_predictor, run_fixed_episodes
 log = logging.getLogger(__name__)
 
 
+#: The flatness rule's minimum number of evaluations: a curve is never called flat before it.
+FLAT_MIN_EVALS = 10
+
+
+def is_flat(success_rates: Sequence[float], points: float, min_evals: int = FLAT_MIN_EVALS) -> bool:
+    """Whether a val SR curve has flattened: it has at least ``min_evals`` evaluations, and the
+    best SR of its last quarter exceeds the best before it by less than ``points`` SR points.
+
+    A curve still rising by a point per quarter of its length is not flat, whatever its length;
+    one that peaked early and fell is flat.
+
+    :param success_rates: the val SR (0-1) at each evaluation, in order.
+    :param points: the tolerance, in SR points (1.0 = one point); 0: never flat.
+    """
+    sr = np.asarray(success_rates, dtype=float)
+    if points <= 0 or len(sr) < max(min_evals, 2):
+        return False
+    q = max(len(sr) // 4, 1)
+    return bool(100 * (sr[-q:].max() - sr[:-q].max()) < points)
+
+
 class AffNavEvalCallback(BaseCallback):
     """Every ``eval_freq`` calls (0: never), run a fixed subset of ``n_episodes`` val episodes
     (sampled, seeded), log ``eval/success_rate``, ``eval/spl`` and ``eval/sr_<manipulation>``,
@@ -43,6 +64,8 @@ class AffNavEvalCallback(BaseCallback):
     :param eval_envs: val envs stepped together (one batched forward per step).
     :param resume_step: the step of the checkpoint a resumed run continues from; evaluations
         after it (from the stretch that the kill threw away) are dropped.
+    :param stop_when_flat: stop training once :func:`is_flat` holds with this tolerance (SR
+        points); 0: never.
     """
 
     def __init__(
@@ -54,8 +77,10 @@ class AffNavEvalCallback(BaseCallback):
         deterministic: bool = False,
         seed: int = 0,
         resume_step: int | None = None,
+        stop_when_flat: float = 0.0,
     ):
         super().__init__()
+        self.stop_when_flat = stop_when_flat
         # Like SAVN's A3C evaluation, actions are sampled from the policy by default (a greedy
         # navigation policy often loops without ever choosing Done); seeded, so repeatable.
         self.deterministic, self.seed = deterministic, seed
@@ -87,7 +112,15 @@ class AffNavEvalCallback(BaseCallback):
                 self.best_step, self.best_sr, self.best_spl = self.history[k]
         self._subset: list[int] | None = None
 
+    @property
+    def flat(self) -> bool:
+        """Whether the val curve so far is flat (always False without ``stop_when_flat``)."""
+        return is_flat([h[1] for h in self.history], self.stop_when_flat)
+
     def _on_step(self) -> bool:
+        if self.flat:  # a resumed run that had already flattened trains no further
+            log.info("val SR curve flat within %s points: stopping", self.stop_when_flat)
+            return False
         for info, done in zip(self.locals["infos"], self.locals["dones"]):
             if done and "is_success" in info:
                 self._rollout.append(info)
@@ -109,6 +142,9 @@ class AffNavEvalCallback(BaseCallback):
             self._t, self._steps = now, self.num_timesteps
         if self.eval_freq and self.n_calls % self.eval_freq == 0:
             self.evaluate(self.model)
+            if self.flat:
+                log.info("val SR curve flat within %s points: stopping", self.stop_when_flat)
+                return False
         return True
 
     def evaluate(self, model) -> dict:

@@ -57,9 +57,24 @@ MODELS = {
     "Ours(AFFOR)": "affor",
     "Ours(ALL)": "omg",
 }
+#: The fidelity axis: the choices the paper leaves open, each a run of a method with one
+#: :class:`~affnav_sb3.spec.RunSpec` change (a field, or ``-params`` hyperparameters), set
+#: against the method itself (issue 21). The defaults are the paper's, or SAVN's where it is
+#: silent: binary B (Eq. 1), no branch norm, raw P, gradient clipping at 100 (SAVN's A3C).
+FIDELITY: dict[str, tuple[str, dict[str, Any]]] = {
+    "Ours(ALL)+clip0.5": ("Ours(ALL)", {"hyperparams": {"max_grad_norm": 0.5}}),
+    "BASELINE+clip0.5": ("BASELINE", {"hyperparams": {"max_grad_norm": 0.5}}),
+    "Ours(ALL)+cooccurrence": ("Ours(ALL)", {"adjacency": "cooccurrence"}),
+    "Ours(ALL)+branchnorm": ("Ours(ALL)", {"branch_norm": True}),
+    "Ours(ALL)+calibrated": ("Ours(ALL)", {"probabilities": "calibrated"}),
+}
 #: The methods whose policy reads the tool detections (the OMG's tool nodes); the others get
 #: the same results with any detector, so they run once, with the ground truth.
-DETECTION_READERS = ("Ours(GRAPH)", "Ours(ALL)")
+DETECTION_READERS = (
+    "Ours(GRAPH)",
+    "Ours(ALL)",
+    *(f for f, (b, _) in FIDELITY.items() if b == "Ours(ALL)"),
+)
 #: ``--detectors``: the env's detections (``affnav_sb3.train --detector``; learned = ``auto``).
 DETECTORS = {"learned": "auto", "gt": "gt", "noisy": "noisy"}
 TABLES = {
@@ -94,22 +109,33 @@ class Protocol:
     frozen: str = "auto"  # --classifier/--encoder/--landscape: trained once per dataset
     features: str = "table"  # --features: offline tables (the speed) or live
     eval_envs: int = EVAL_ENVS  # test envs stepped together (sampled results depend on it)
+    stop_when_flat: float = 0.0  # SR points (affnav_sb3.callbacks.is_flat); 0: all the steps
 
     def run_spec(
-        self, extractor: str, seed: int, dataset: Path, detector: str, threads: int = 2
+        self,
+        extractor: str,
+        seed: int,
+        dataset: Path,
+        detector: str,
+        threads: int = 2,
+        changes: dict[str, Any] | None = None,
     ) -> RunSpec:
         """The training spec of one run: A2C with the shipped settings and this budget.
 
         :param extractor: ``--extractor`` (a value of :data:`MODELS`).
         :param detector: ``--detector`` (a value of :data:`DETECTORS`).
+        :param changes: a :data:`FIDELITY` variant's spec changes (``hyperparams``: -params).
         """
+        changes = dict(changes or {})
+        params = {"n_steps": self.n_steps} if self.n_steps else {}
+        params.update(changes.pop("hyperparams", {}))
         # The run layer imports torch (about 2 s): loaded when a run is trained, so that
         # --report and --help start without it.
         from affnav_sb3.spec import make_spec
 
         return make_spec(
             algo="a2c",
-            params={"n_steps": self.n_steps} if self.n_steps else {},
+            params=params,
             n_envs=self.n_envs,
             n_timesteps=self.steps,
             extractor=extractor,
@@ -127,6 +153,8 @@ class Protocol:
             # fp32 whatever the CPU: the committed results (and their config hash, which this
             # class's fields make) were trained in fp32.
             dtype="fp32",
+            stop_when_flat=self.stop_when_flat,
+            **changes,
         )
 
 
@@ -135,11 +163,30 @@ PROTOCOLS = {
     "smoke": Protocol(
         "tiny", 1, 128, 64, 4, 6, n_envs=2, n_steps=16, frozen="none", features="live"
     ),
-    # About an hour on a 2-core machine: the pipeline, not the result.
-    "quick": Protocol("small", 2, 300_000, 50_000, 200, None),
+    # The benchmark preset (the paper's floorplan split, balanced episodes) at 300k steps per run:
+    # about 4 minutes per run on a 2-core machine, so the pipeline and a first answer, not the
+    # converged one.
+    "quick": Protocol("bench", 3, 300_000, 50_000, 200, None),
     # 3 seeds on the full dataset (40 test scenes).
     "paper": Protocol("full", 3, 1_000_000, 100_000, 200, None),
+    # Issue 21: every run until its val curve is flat (the last quarter of at least 10
+    # evaluations raised the best val SR by less than 1 point), capped at 5M env steps.
+    "converged": Protocol("bench", 3, 5_000_000, 100_000, 200, None, stop_when_flat=1.0),
 }
+
+
+#: Every ``--models`` value, in table order.
+ALL_MODELS = [*MODELS, *FIDELITY]
+
+
+def method_of(model: str) -> str:
+    """The method a :data:`FIDELITY` variant changes (a method is its own)."""
+    return FIDELITY[model][0] if model in FIDELITY else model
+
+
+def extractor_of(model: str) -> str | None:
+    """``--extractor`` of a method or variant (None: not trained)."""
+    return MODELS[method_of(model)]
 
 
 def run_name(model: str, seed: int, detector: str = "gt") -> str:
@@ -211,7 +258,7 @@ def run_one(
         return path
     result: dict[str, Any] = {"model": model, "seed": seed, "config_hash": chash}
     result["detector"] = detector
-    extractor = MODELS[model]
+    extractor = extractor_of(model)
     if extractor is None:
         result["test_sampled"] = _test_records(
             "random", dataset, proto.test_episodes, False, seed, proto.eval_envs
@@ -222,7 +269,8 @@ def run_one(
 
         logs = out / "logs" / name
         run_dir = logs / "a2c" / "AffNav-AffordanceNav-v0_1"
-        spec = proto.run_spec(extractor, seed, dataset, DETECTORS[detector], threads)
+        changes = FIDELITY[model][1] if model in FIDELITY else None
+        spec = proto.run_spec(extractor, seed, dataset, DETECTORS[detector], threads, changes)
         stamp = logs / "config_hash"
         stale = stamp.is_file() and stamp.read_text().strip() != chash
 
@@ -434,6 +482,22 @@ def write_tables(
     pairs = [(m, runs(m), runs("BASELINE")) for m in paired if runs(m) and runs("BASELINE")]
     if pairs:
         lines += ["## Paired tests against BASELINE", "", *_paired_lines(pairs)]
+    variants = [v for v in FIDELITY if runs(v)]
+    if variants:
+        lines += ["## Table F (fidelity: the choices the paper leaves open)", ""]
+        lines += [
+            "Each variant changes one choice of its method; the method's row is the default "
+            "(binary B, no branch norm, raw P, clipping at 100 as SAVN's A3C). Paired tests are "
+            "against the method itself.",
+            "",
+            *_table1_head(),
+        ]
+        for m in dict.fromkeys([*(method_of(v) for v in variants), *variants]):
+            if runs(m):
+                lines.append(f"| {m} | {' | '.join(_stat_cells(runs(m)))} | {len(runs(m))} |")
+        lines.append("")
+        vs = [(f"{v} vs {method_of(v)}", runs(v), runs(method_of(v))) for v in variants]
+        lines += _paired_lines([t for t in vs if t[2]])
     dets = sorted({d for (m, d) in by_detector or {} if m in DETECTION_READERS})
     if len(dets) > 1:
         lines += [f"## {DETECTOR_TABLE} (detections: how much of the gain is perception)", ""]
@@ -449,7 +513,7 @@ def write_tables(
                 cells = " | ".join(_stat_cells(rs))
                 lines.append(f"| {m} (floor) | (reads none) | {cells} | {_n_seeds(m, rs)} |")
         shown = [(m, d) for m, d in by_detector if m in DETECTION_READERS or m == "BASELINE"]
-        for m, d in sorted(shown, key=lambda md: (list(MODELS).index(md[0]), md[1])):
+        for m, d in sorted(shown, key=lambda md: (ALL_MODELS.index(md[0]), md[1])):
             rs = by_detector[(m, d)]
             if rs:
                 what = d if m in DETECTION_READERS else "(reads none)"
@@ -744,7 +808,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 2, 3], help="of 1, 2, 3")
     ap.add_argument("--seeds", type=int, help="seeds per model (default: the protocol's)")
     ap.add_argument("--protocol", default="quick", help=f"one of {', '.join(PROTOCOLS)}")
-    ap.add_argument("--models", nargs="+", help=f"a subset of {', '.join(MODELS)}")
+    ap.add_argument(
+        "--models",
+        nargs="+",
+        help=f"a subset of {', '.join(MODELS)}, or fidelity variants: {', '.join(FIDELITY)}",
+    )
     ap.add_argument(
         "--detectors",
         nargs="+",
@@ -778,13 +846,13 @@ def main(argv: list[str] | None = None) -> None:
             _unique("--models", args.models)
             if args.models
             else sorted(
-                {"RANDOM", *(m for t in args.tables for m in TABLES[t])}, key=list(MODELS).index
+                {"RANDOM", *(m for t in args.tables for m in TABLES[t])}, key=ALL_MODELS.index
             )
         )
         args.detectors = _unique("--detectors", args.detectors)
-        unknown = [m for m in models if m not in MODELS]
+        unknown = [m for m in models if m not in ALL_MODELS]
         if unknown:
-            raise UsageError(f"unknown --models {unknown}; valid: {', '.join(MODELS)}")
+            raise UsageError(f"unknown --models {unknown}; valid: {', '.join(ALL_MODELS)}")
         bad = [d for d in args.detectors if d not in DETECTORS]
         if bad:
             raise UsageError(f"unknown --detectors {bad}; valid: {', '.join(DETECTORS)}")
@@ -878,7 +946,7 @@ def main(argv: list[str] | None = None) -> None:
             write_fig5(args.out, results)
             zips = {
                 m: None
-                if MODELS[m] is None
+                if extractor_of(m) is None
                 else args.out
                 / "logs"
                 / run_name(m, 0, primary if m in DETECTION_READERS else "gt")

@@ -251,8 +251,16 @@ def extractor_setup(
     word_vectors: Path | str | None = None,
     progress: bool = True,
     landscape: str = "auto",
+    adjacency: str = "binary",
+    branch_norm: bool = False,
+    probabilities: str = "raw",
 ) -> tuple[dict, dict]:
-    """The policy kwargs of ``--extractor`` on a dataset, and their record for ``config.yml``."""
+    """The policy kwargs of ``--extractor`` on a dataset, and their record for ``config.yml``.
+
+    :param adjacency: the OMG extractors' ``B``; ``branch_norm`` and ``probabilities``
+        (``calibrated``: Platt-scaled on the val frames) are their fidelity options too. Only
+        values other than the paper's reach the kwargs, so default models are unchanged.
+    """
     graph = OMGraph.load(Path(dataset) / "graph.json")
     if word_vectors is not None:
         graph = with_word_vectors(graph, Path(word_vectors))
@@ -272,8 +280,23 @@ def extractor_setup(
         land = resolve_frozen("landscape", landscape, dataset, progress)
         kwargs = intexp_policy_kwargs(graph, encoder_path=enc, landscape_path=land)
     else:
+        options: dict = {}
+        if adjacency != "binary":
+            options["adjacency"] = adjacency
+        if branch_norm:
+            options["branch_norm"] = True
+        if probabilities == "calibrated":
+            from affnav_sb3.perception.calibration import calibration_for
+
+            fit = calibration_for(dataset, clf)
+            options["calibration"] = {"scale": fit["scale"], "bias": fit["bias"]}
         kwargs = omg_policy_kwargs(
-            graph, classifier_path=clf, ablation=ablation, encoder_path=enc, rgb_branch=rgb_branch
+            graph,
+            classifier_path=clf,
+            ablation=ablation,
+            encoder_path=enc,
+            rgb_branch=rgb_branch,
+            **options,
         )
     ek = kwargs["features_extractor_kwargs"]
     record = {
@@ -391,6 +414,9 @@ def resolve(spec: RunSpec, progress: bool = True) -> Resolved:
         spec.word_vectors,
         progress,
         spec.landscape,
+        spec.adjacency,
+        spec.branch_norm,
+        spec.probabilities,
     )
     return Resolved(dataset, detector, kwargs, record)
 

@@ -26,7 +26,7 @@ import yaml
 
 from affnav_sb3 import ENV_IDS
 from affnav_sb3.envs.affordance_nav import BACKENDS, AffordanceNavEnv
-from affnav_sb3.extractors.omg import RGB_BRANCHES
+from affnav_sb3.extractors.omg import ADJACENCIES, RGB_BRANCHES
 from affnav_sb3.models import ALGOS, UsageError, algo_class
 from affnav_sb3.policy_kwargs import parse_policy_kwargs
 
@@ -51,6 +51,20 @@ FEATURES = ("table", "live")
 #: picks it where it applies.
 VEC_ENVS = ("dummy", "subproc", "vector", "auto")
 DTYPES = ("auto", "bf16", "fp32")
+#: ``--probabilities``: the classifier's raw P (the paper's), or Platt-scaled on val frames.
+PROBABILITIES = ("raw", "calibrated")
+#: The extractors of the OMG class (``--branch-norm``), and those that run its GCN
+#: (``--adjacency``, ``--probabilities``).
+OMG_EXTRACTORS = ("omg", "rgb", "graph", "affor")
+GCN_EXTRACTORS = ("omg", "graph", "affor")
+#: Fields added after runs were first stored, with the value that reproduces those runs: a
+#: ``config.yml`` without one still resumes.
+LATER_FIELDS = {
+    "adjacency": "binary",
+    "branch_norm": False,
+    "probabilities": "raw",
+    "stop_when_flat": 0.0,
+}
 #: The shipped default hyperparameters (package data, so that a wheel install has them).
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: Fields that ``--resume`` may change: how long and how fast, not what is trained.
@@ -83,6 +97,11 @@ class RunSpec:
     :param policy_kwargs: the YAML's ``policy_kwargs``: a string (parsed without ``eval``) or
         a mapping; the extractor's kwargs are added by the resolution.
     :param eval_env_kwargs: the val env's kwargs; None: those of ``env_kwargs``.
+    :param adjacency: the GCN's ``B``, ``binary`` (the paper's Eq. 1) or ``cooccurrence``.
+    :param branch_norm: LayerNorm each branch before the fusion (an ablation).
+    :param probabilities: the manipulation nodes' ``P``, ``raw`` or ``calibrated``.
+    :param stop_when_flat: stop once the val curve is flat within this many SR points (see
+        :func:`affnav_sb3.callbacks.is_flat`); 0: train all ``n_timesteps``.
     """
 
     algo: str = "a2c"
@@ -114,6 +133,10 @@ class RunSpec:
     num_threads: int = 2
     device: str = "cpu"
     dtype: str = "auto"
+    adjacency: str = "binary"
+    branch_norm: bool = False
+    probabilities: str = "raw"
+    stop_when_flat: float = 0.0
 
     def __post_init__(self) -> None:
         errors = field_errors(self)
@@ -133,6 +156,7 @@ class RunSpec:
         if not isinstance(data, dict):
             raise UsageError(f"{where}: expected a mapping of run settings")
         names = [f.name for f in dataclasses.fields(cls)]
+        data = {**{k: v for k, v in LATER_FIELDS.items() if k not in data}, **data}
         unknown = sorted(set(data) - set(names))
         missing = [n for n in names if n not in data]
         if unknown or missing:
@@ -191,6 +215,8 @@ def field_errors(spec: RunSpec) -> list[str]:
         _choice("vec_env", spec.vec_env, VEC_ENVS),
         _choice("backend", spec.backend, BACKENDS),
         _choice("dtype", spec.dtype, DTYPES),
+        _choice("adjacency", spec.adjacency, ADJACENCIES),
+        _choice("probabilities", spec.probabilities, PROBABILITIES),
         *(_checkpoint_choice(n, getattr(spec, n), ("auto", "none")) for n in _FROZEN),
         _checkpoint_choice("detector", spec.detector, ("auto", "gt", "noisy")),
     ]
@@ -208,6 +234,26 @@ def field_errors(spec: RunSpec) -> list[str]:
             errors.append(f"{flag(name)} {getattr(spec, name)!r}: must be an integer")
     if not _is_int(spec.seed) or not 0 <= spec.seed < 2**32:
         errors.append(f"--seed {spec.seed!r}: must be an integer in [0, 2**32)")
+    for name, value, readers in (
+        ("adjacency", spec.adjacency != "binary", GCN_EXTRACTORS),
+        ("probabilities", spec.probabilities != "raw", GCN_EXTRACTORS),
+        ("branch_norm", spec.branch_norm, OMG_EXTRACTORS),
+    ):
+        if value and spec.extractor in EXTRACTORS and spec.extractor not in readers:
+            errors.append(
+                f"{flag(name)}: --extractor {spec.extractor} does not read it; it applies to "
+                f"{', '.join(readers)}"
+            )
+    if spec.probabilities == "calibrated" and spec.classifier == "none":
+        errors.append(
+            "--probabilities calibrated: needs a trained classifier (not --classifier none)"
+        )
+    if not isinstance(spec.branch_norm, bool):
+        errors.append(f"--branch-norm {spec.branch_norm!r}: must be true or false")
+    if not _is_number(spec.stop_when_flat) or spec.stop_when_flat < 0:
+        errors.append(
+            f"--stop-when-flat {spec.stop_when_flat!r}: must be a number >= 0 (SR points)"
+        )
     if not isinstance(spec.deterministic_eval, bool):
         errors.append(f"--deterministic-eval {spec.deterministic_eval!r}: must be true or false")
     for name in ("dataset", "word_vectors"):

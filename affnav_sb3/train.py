@@ -171,6 +171,24 @@ def _add_network_flags(ap: argparse.ArgumentParser) -> None:
         type=Path,
         help="a GloVe text file to use instead of the shipped MiniLM word vectors",
     )
+    # The fidelity options: choices the paper leaves open, each defaulting to the paper's.
+    ap.add_argument(
+        "--adjacency",
+        default="binary",
+        help="the GCN's B: binary (the paper's Eq. 1) or cooccurrence (§3.1's normalised "
+        "co-occurrence weights on the manipulation--tool edges)",
+    )
+    ap.add_argument(
+        "--branch-norm",
+        action="store_true",
+        help="LayerNorm each branch before the fusion (an ablation; the paper has none)",
+    )
+    ap.add_argument(
+        "--probabilities",
+        default="raw",
+        help="the manipulation nodes' P: raw (the paper's) or calibrated (Platt scaling of the "
+        "classifier on val frames)",
+    )
 
 
 def _add_eval_flags(ap: argparse.ArgumentParser) -> None:
@@ -187,6 +205,14 @@ def _add_eval_flags(ap: argparse.ArgumentParser) -> None:
         "--deterministic-eval",
         action="store_true",
         help="greedy actions in evaluation (default: sampled, as SAVN's A3C)",
+    )
+    ap.add_argument(
+        "--stop-when-flat",
+        type=float,
+        default=0.0,
+        metavar="POINTS",
+        help="stop once the val SR curve is flat: the last quarter of the evaluations (at "
+        "least 10 of them) raised the best by less than POINTS; 0: train all -n steps",
     )
 
 
@@ -234,6 +260,10 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         num_threads=args.num_threads,
         device=args.device,
         dtype=args.dtype,
+        adjacency=args.adjacency,
+        branch_norm=args.branch_norm,
+        probabilities=args.probabilities,
+        stop_when_flat=args.stop_when_flat,
         **optional,
     )
 
@@ -412,6 +442,7 @@ def make_callbacks(spec: RunSpec, run: Path, model, eval_kwargs: dict, resumed: 
         deterministic=spec.deterministic_eval,
         seed=spec.seed,
         resume_step=model.num_timesteps if resumed else None,
+        stop_when_flat=spec.stop_when_flat,
     )
     saver = AtomicCheckpointCallback(run / "checkpoints", _calls(spec.save_freq, spec.n_envs))
     return evaluator, saver
@@ -506,6 +537,7 @@ def run(
             "best_val_spl": evaluator.best_spl if evaluator.history else None,
             "wall_s": wall,
             "timesteps": model.num_timesteps,
+            "stopped_flat": evaluator.flat,
         }
         write_atomic(path / "result.json", json.dumps(result, indent=1))
         _report(path, evaluator, resolved.dataset)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -24,3 +25,23 @@ def tiny_dataset(tmp_path_factory):
         + ["--num-threads", "1"]
     )
     return root
+
+
+#: The smallest real training of a frozen network (seconds on tiny data).
+TINY_TRAIN = ["--epochs", "1", "--train-frames", "96", "--val-frames", "48", "--no-progress"]
+
+
+@pytest.fixture(scope="session")
+def frozen_nets(tiny_dataset, tmp_path_factory) -> dict[str, Path]:
+    """A trained manipulation classifier and generic encoder of the tiny dataset (tiny runs)."""
+    from affnav_sb3.perception import train_encoder, train_manipulation
+
+    out = tmp_path_factory.mktemp("frozen")
+    paths = {"classifier": out / "clf.pt", "encoder": out / "enc.pt"}
+    train_manipulation.main(
+        ["--dataset", str(tiny_dataset), "--out", str(paths["classifier"])] + TINY_TRAIN
+    )
+    train_encoder.main(
+        ["--dataset", str(tiny_dataset), "--out", str(paths["encoder"])] + TINY_TRAIN
+    )
+    return paths

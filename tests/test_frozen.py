@@ -23,23 +23,6 @@ from affnav_sb3.models import UsageError, check_dataset
 from affnav_sb3.perception.manipulation import load_classifier
 
 UNTRAINED = ["--classifier", "none", "--encoder", "none"]
-TINY_TRAIN = ["--epochs", "1", "--train-frames", "96", "--val-frames", "48", "--no-progress"]
-
-
-@pytest.fixture(scope="session")
-def frozen_nets(tiny_dataset, tmp_path_factory) -> dict[str, Path]:
-    """A trained manipulation classifier and generic encoder of the tiny dataset (tiny runs)."""
-    from affnav_sb3.perception import train_encoder, train_manipulation
-
-    out = tmp_path_factory.mktemp("frozen")
-    paths = {"classifier": out / "clf.pt", "encoder": out / "enc.pt"}
-    train_manipulation.main(
-        ["--dataset", str(tiny_dataset), "--out", str(paths["classifier"])] + TINY_TRAIN
-    )
-    train_encoder.main(
-        ["--dataset", str(tiny_dataset), "--out", str(paths["encoder"])] + TINY_TRAIN
-    )
-    return paths
 
 
 def smallest_scene(dataset: Path, split: str) -> str:

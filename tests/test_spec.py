@@ -268,7 +268,19 @@ def test_make_spec_takes_the_config_then_params_then_flags() -> None:
 #: alter training (the env, the extractor, SB3) may change them, and must say so.
 EXPECTED = {
     "a2c_omg": {
-        "argv": ["--algo", "a2c", "--extractor", "omg", "--log-interval", "1", "--seed", "3"],
+        # max_grad_norm:0.5: the a2c.yml default before it became SAVN's 100 (issue 21), which
+        # is meant to alter training; the numbers pin everything else.
+        "argv": [
+            "--algo",
+            "a2c",
+            "--extractor",
+            "omg",
+            "--log-interval",
+            "1",
+            "--seed",
+            "3",
+            "max_grad_norm:0.5",
+        ],
         "losses": {
             "train/entropy_loss": [-1.7911735, -1.7912235, -1.791291],
             "train/explained_variance": [-0.0002455, 0.0727105, 0.0016234],

@@ -29,6 +29,10 @@ Per observation:
    - affordance embedding (``use_affordance``): the final vectors of the affordance's
      manipulation node and target node.
 
+   With ``branch_norm`` each of these parts is LayerNorm-ed before the concatenation (an
+   ablation: the frozen inputs are not normalised, and at initialisation the RGB branch
+   carries most of the fused layer's input variance).
+
 5. One shared FC 512 + ReLU: the hidden layer of the paper's A3C (§4.1). It lives here, at the
    end of the extractor, because SB3's ``ActorCriticPolicy`` shares only the extractor between
    actor and critic: ``net_arch=[512]`` would give the policy and the value *separate* 512-unit
@@ -82,6 +86,7 @@ from affnav_sb3.perception.manipulation import CPU_WIDTH
 
 __all__ = [
     "ABLATIONS",
+    "ADJACENCIES",
     "RGB_BRANCHES",
     "ConvMapHead",
     "FrozenModule",
@@ -106,6 +111,10 @@ DETECTION_WIDTH = 5  # confidence, x1, y1, x2, y2
 #: ResNet-18); ``classifier``: the manipulation classifier's map instead (the wiring before the
 #: generic encoder existed, kept to measure the difference); ``cnn``: a trainable Nature CNN.
 RGB_BRANCHES = ("encoder", "classifier", "cnn")
+#: The GCN's ``B`` (§3.1-3.2): ``binary`` is Eq. (1)'s "binary adjacency matrix B" (the
+#: default); ``cooccurrence`` puts §3.1's normalised co-occurrence counts on the
+#: manipulation--tool edges instead (target--tool edges stay 0/1, as the paper defines them).
+ADJACENCIES = ("binary", "cooccurrence")
 
 
 def _check_space(
@@ -194,6 +203,11 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
     :param classifier_cache_size: frames whose frozen outputs are memoised when they are
         computed from frames (see :class:`FrozenOutputCache`); 0 turns the cache off. With a
         feature table attached (:meth:`attach_feature_table`) nothing is computed.
+    :param adjacency: one of :data:`ADJACENCIES`, the GCN's ``B``.
+    :param branch_norm: LayerNorm each fused part (an ablation; off in the paper).
+    :param calibration: ``{"scale": [...], "bias": [...]}``, one entry per manipulation: the
+        manipulation nodes read ``P = sigmoid(scale * logit + bias)`` (Platt scaling fitted on
+        val frames, :mod:`affnav_sb3.perception.calibration`); None: the classifier's raw P.
     """
 
     def __init__(
@@ -219,6 +233,9 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         classifier_width: float = CPU_WIDTH,
         classifier_seed: int = 0,
         classifier_cache_size: int = 1024,
+        adjacency: str = "binary",
+        branch_norm: bool = False,
+        calibration: Mapping[str, Sequence[float]] | None = None,
     ) -> None:
         super().__init__(observation_space, features_dim=1)  # the real size is set below
         _check_space(observation_space, rgb_key, affordance_key, detections_key)
@@ -226,6 +243,9 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         _check_graph_matches(g, observation_space, affordance_key, detections_key)
         if rgb_branch not in RGB_BRANCHES:
             raise ValueError(f"rgb_branch must be one of {RGB_BRANCHES}, got {rgb_branch!r}")
+        if adjacency not in ADJACENCIES:
+            raise ValueError(f"adjacency must be one of {ADJACENCIES}, got {adjacency!r}")
+        self.adjacency = adjacency
         if gcn_widths is None:
             if gcn_preset not in GCN_PRESETS:
                 raise ValueError(
@@ -305,12 +325,26 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
             self.visual_dim = max(self.manip_visual_dim, self.tool_visual_dim)
             self.register_buffer("node_vectors", vectors.clone())
             self.gcn = GCN(
-                g.normalized_adjacency(),
+                g.normalized_adjacency(weighted=adjacency == "cooccurrence"),
                 in_features=self.visual_dim,
                 widths=tuple(int(w) for w in gcn_widths),
                 static_features=g.word_dim,
             )
             self.readout = nn.Linear(self.gcn.out_features, 1) if self.use_graph else None
+        scale, bias = np.ones(g.n_manipulations), np.zeros(g.n_manipulations)
+        if calibration is not None:
+            scale = np.asarray(calibration["scale"], np.float32)
+            bias = np.asarray(calibration["bias"], np.float32)
+            if scale.shape != (g.n_manipulations,) or bias.shape != (g.n_manipulations,):
+                raise ValueError(
+                    f"calibration needs {g.n_manipulations} scales and biases, got "
+                    f"{scale.shape} and {bias.shape}"
+                )
+        # Not in the state dict: the calibration travels in the kwargs, and models saved before
+        # this option still load.
+        self.register_buffer("logit_scale", th.as_tensor(scale, dtype=th.float32), persistent=False)
+        self.register_buffer("logit_bias", th.as_tensor(bias, dtype=th.float32), persistent=False)
+        self.branch_norms: nn.ModuleList | None = None
 
         # --- sizes from one forward pass, not by hand ------------------------------------
         with th.no_grad():
@@ -318,8 +352,11 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
                 k: th.as_tensor(np.asarray(v))[None] for k, v in observation_space.sample().items()
             }
             was_pending, self._weights_pending = self._weights_pending, False
-            fused = self.fuse(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
+            parts = self.parts(preprocess_obs(sample, observation_space))  # type: ignore[arg-type]
             self._weights_pending = was_pending
+        if branch_norm:
+            self.branch_norms = nn.ModuleList(nn.LayerNorm(int(p.shape[1])) for p in parts)
+        fused = th.cat(parts, dim=1)
         self.clear_frozen_caches()  # the random sample is no observation
         self.fused_dim = int(fused.shape[1])
         if hidden_dim:
@@ -355,6 +392,11 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         f = self.frozen_outputs({self.rgb_key: rgb}, self.rgb_key)["classifier"]
         return f["stage_map"], f["map"], f["a_hat"], f["logits"]
 
+    def probabilities(self, logits: th.Tensor) -> th.Tensor:
+        """The manipulation probabilities ``P`` ``(B, N_d)`` of the classifier's logits, calibrated
+        when a calibration was given (identity scale and zero bias otherwise)."""
+        return th.sigmoid(logits * self.logit_scale + self.logit_bias)
+
     def tool_features(self, feature_map: th.Tensor, detections: th.Tensor) -> th.Tensor:
         """Tool-node visual features ``(B, T, 5 + appearance_dim)``: detection || projected
         RoI appearance, zero where the tool is not detected."""
@@ -367,7 +409,7 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         graph order; the full ``H^0`` is ``[X_vis || node word vectors]``. :meth:`fuse` never
         builds this tensor (see :meth:`gcn_output`); it is the reference definition."""
         fmap, _, a_hat, logits = self.classify(rgb)
-        manip = th.sigmoid(logits)[:, :, None] * a_hat[:, None, :]  # A_hat * P_i
+        manip = self.probabilities(logits)[:, :, None] * a_hat[:, None, :]  # A_hat * P_i
         tool = self.tool_features(fmap, detections)
         pad = self.visual_dim
         target = manip.new_zeros((manip.shape[0], self.n_targets, pad))
@@ -403,13 +445,14 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
         m, t0 = self.n_manipulations, self.n_manipulations + self.n_tools
         static = adj @ (self.node_vectors @ w_word)  # (|V|, F1), same for every sample
         # sum_i B_hat[:, i] P_i (A_hat W): (B, |V|) coefficients times (B, F1) rows.
-        coef = th.sigmoid(logits) @ adj[:, :m].T
+        coef = self.probabilities(logits) @ adj[:, :m].T
         manip = coef[:, :, None] * (a_hat @ w_visual[: self.manip_visual_dim])[:, None]
         tool = self.tool_features(feature_map, detections) @ w_visual[: self.tool_visual_dim]
         return gcn.forward_propagated(static + manip + adj[:, m:t0] @ tool)
 
-    def fuse(self, obs: dict[str, th.Tensor]) -> th.Tensor:
-        """The concatenated branch outputs before the shared hidden layer ``(B, fused_dim)``."""
+    def parts(self, obs: dict[str, th.Tensor]) -> list[th.Tensor]:
+        """The branch outputs, in fusion order: RGB, semantic, then the graph embedding and the
+        affordance's two node vectors where the ablation reads them."""
         aff = obs[self.affordance_key]
         manip_oh = aff[:, : self.n_manipulations]
         target_oh = aff[:, self.n_manipulations :]
@@ -427,6 +470,13 @@ class OMGExtractor(FrozenFeatures, BaseFeaturesExtractor):
                 # Gather the affordance's two nodes by their one-hots, batched.
                 parts.append(th.einsum("bm,bmf->bf", manip_oh, h[:, :m]))
                 parts.append(th.einsum("bg,bgf->bf", target_oh, h[:, t0:]))
+        return parts
+
+    def fuse(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+        """The concatenated branch outputs before the shared hidden layer ``(B, fused_dim)``."""
+        parts = self.parts(obs)
+        if self.branch_norms is not None:
+            parts = [norm(p) for norm, p in zip(self.branch_norms, parts, strict=True)]
         return th.cat(parts, dim=1)
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:

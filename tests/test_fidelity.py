@@ -1,0 +1,205 @@
+"""The converged protocol's flatness rule and the fidelity options (issue 21): each option
+changes what it should, is refused where nothing reads it, and is recorded in ``config.yml``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import yaml
+from stable_baselines3.common.preprocessing import preprocess_obs
+
+from affnav_sb3.callbacks import is_flat
+from affnav_sb3.extractors import OMGExtractor
+from affnav_sb3.graph import OMGraph
+from affnav_sb3.models import UsageError
+from affnav_sb3.perception.calibration import calibration_for, fit_platt
+from affnav_sb3.spec import make_spec
+from affnav_sb3.train import build_parser, spec_from_args, train
+
+UNTRAINED = ["--classifier", "none", "--encoder", "none", "--features", "live", "--detector", "gt"]
+TINY = ["-n", "64", "--n-envs", "2", "--eval-freq", "32", "--eval-episodes", "2"]
+TINY += ["--save-freq", "-1", "--num-threads", "1", "--no-progress", "-params", "n_steps:16"]
+
+
+# ------------------------------------------------------------------------- the flatness rule
+@pytest.mark.parametrize(
+    "curve, points, flat",
+    [
+        (np.linspace(0.1, 0.5, 20), 1.0, False),  # rising 2 points per eval: not flat
+        ([0.1, 0.3, *([0.40] * 18)], 1.0, True),  # plateau: flat
+        ([0.1, 0.3, *([0.40] * 14), 0.405, 0.41, 0.40, 0.40], 1.0, True),  # +1.0 point: edge
+        ([0.1, 0.3, *([0.40] * 14), 0.42, 0.40, 0.40, 0.40], 1.0, False),  # +2 points: not
+        ([0.1, 0.5, *([0.30] * 18)], 1.0, True),  # peaked early, then fell: flat
+        ([0.40] * 9, 1.0, False),  # fewer than 10 evaluations: never flat
+        ([0.40] * 20, 0.0, False),  # 0 turns the rule off
+    ],
+)
+def test_flatness_rule_on_hand_made_curves(curve, points, flat) -> None:
+    assert is_flat(curve, points) is flat
+
+
+# ---------------------------------------------------------------------- the options, one by one
+def _obs(env, n: int = 6) -> dict[str, th.Tensor]:
+    rows = []
+    obs, _ = env.reset(seed=1)
+    for i in range(n):
+        rows.append(obs)
+        obs, *_ = env.step(i % 3)
+    batch = {k: th.as_tensor(np.stack([r[k] for r in rows])) for k in rows[0]}
+    return preprocess_obs(batch, env.observation_space)
+
+
+@pytest.fixture(scope="module")
+def env(tiny_dataset):
+    e = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, detector="gt")
+    yield e
+    e.close()
+
+
+def _ext(env, tiny_dataset, **kw) -> OMGExtractor:
+    th.manual_seed(0)
+    return OMGExtractor(env.observation_space, OMGraph.load(tiny_dataset / "graph.json"), **kw)
+
+
+def test_cooccurrence_adjacency_puts_the_counts_on_the_edges(env, tiny_dataset) -> None:
+    g = OMGraph.load(tiny_dataset / "graph.json")
+    binary, cooc = _ext(env, tiny_dataset), _ext(env, tiny_dataset, adjacency="cooccurrence")
+    assert np.allclose(binary.gcn.adjacency.numpy(), g.normalized_adjacency())
+    assert np.allclose(cooc.gcn.adjacency.numpy(), g.normalized_adjacency(weighted=True))
+    m, t = g.n_manipulations, g.tool_slice
+    # Put and Store share a binary neighbourhood; their weights tell them apart.
+    assert not np.allclose(cooc.gcn.adjacency[:m, t], binary.gcn.adjacency[:m, t])
+    obs = _obs(env)
+    with th.no_grad():
+        assert not th.allclose(binary(obs), cooc(obs))
+    with pytest.raises(ValueError, match="adjacency must be one of"):
+        _ext(env, tiny_dataset, adjacency="dense")
+
+
+def test_branch_norm_normalises_every_part(env, tiny_dataset) -> None:
+    plain, normed = _ext(env, tiny_dataset), _ext(env, tiny_dataset, branch_norm=True)
+    assert plain.branch_norms is None and len(normed.branch_norms) == 5  # rgb, sem, graph, 2 nodes
+    obs = _obs(env)
+    with th.no_grad():
+        parts = normed.parts(obs)
+        fused = normed.fuse(obs)
+    widths = [p.shape[1] for p in parts]
+    assert fused.shape[1] == sum(widths) == plain.fused_dim
+    start = 0
+    for w in widths:  # each part is zero-mean, unit-variance per sample (LayerNorm at init; its eps
+        # shrinks the std of a part whose variance is small)
+        chunk = fused[:, start : start + w]
+        assert th.allclose(chunk.mean(1), th.zeros(len(chunk)), atol=1e-4)
+        if w > 1:
+            assert th.allclose(chunk.std(1, unbiased=False), th.ones(len(chunk)), atol=0.05)
+        start += w
+    assert not th.allclose(th.cat(parts, 1), fused)
+
+
+def test_calibration_rescales_the_logits_of_p(env, tiny_dataset) -> None:
+    raw = _ext(env, tiny_dataset)
+    n = raw.n_manipulations
+    scale, bias = [0.5] * n, [float(i) - 2 for i in range(n)]
+    cal = _ext(env, tiny_dataset, calibration={"scale": scale, "bias": bias})
+    z = th.randn(4, n)
+    want = th.sigmoid(z * th.tensor(scale) + th.tensor(bias))
+    assert th.allclose(cal.probabilities(z), want) and th.allclose(
+        raw.probabilities(z), z.sigmoid()
+    )
+    obs = _obs(env)
+    with th.no_grad():
+        assert not th.allclose(raw(obs), cal(obs))
+    # The calibration travels in the kwargs, not the state dict: old models still load.
+    assert "logit_scale" not in cal.state_dict()
+    with pytest.raises(ValueError, match="calibration needs"):
+        _ext(env, tiny_dataset, calibration={"scale": [1.0], "bias": [0.0]})
+
+
+def test_platt_fit_recovers_a_known_miscalibration() -> None:
+    rng = np.random.default_rng(0)
+    true_z = rng.normal(0, 2, size=(20_000, 2))
+    labels = (rng.random(true_z.shape) < 1 / (1 + np.exp(-true_z))).astype(float)
+    # A classifier whose logits are twice too confident and shifted down by 3 (class 0).
+    shown = true_z * np.array([2.0, 1.0]) + np.array([-3.0, 0.0])
+    scale, bias = fit_platt(shown, labels)
+    assert scale == pytest.approx([0.5, 1.0], abs=0.05)
+    assert bias == pytest.approx([1.5, 0.0], abs=0.1)
+    with pytest.raises(ValueError, match="need"):
+        fit_platt(np.zeros((3, 2)), np.zeros((3, 1)))
+
+
+def test_calibration_fit_is_stored_and_tied_to_its_checkpoint(tiny_dataset, frozen_nets, tmp_path):
+    clf = tmp_path / "clf.pt"
+    clf.write_bytes(frozen_nets["classifier"].read_bytes())
+    fit = calibration_for(tiny_dataset, clf)
+    stored = tmp_path / "clf.calibration.json"
+    assert json.loads(stored.read_text()) == fit and fit["val_frames"] > 0
+    assert fit["nll_calibrated"] <= fit["nll_raw"] + 1e-9  # the fit never makes val NLL worse
+    stored.write_text(json.dumps({**fit, "classifier_sha256": "another"}))
+    assert calibration_for(tiny_dataset, clf)["classifier_sha256"] == fit["classifier_sha256"]
+
+
+def test_gradient_clipping_defaults_to_savn() -> None:
+    assert make_spec("a2c").hyperparams["max_grad_norm"] == 100.0
+
+
+# ------------------------------------------------------------------------- refusals, as a table
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--adjacency", "dense"], "unknown --adjacency 'dense'; valid: binary, cooccurrence"),
+        (["--probabilities", "tempered"], "unknown --probabilities 'tempered'; valid: raw"),
+        (["--extractor", "rgb", "--adjacency", "cooccurrence"], "does not read it"),
+        (["--extractor", "objnav", "--branch-norm"], "--branch-norm: --extractor objnav"),
+        (["--extractor", "intexp", "--probabilities", "calibrated"], "applies to omg, graph"),
+        (["--probabilities", "calibrated", "--classifier", "none"], "needs a trained classifier"),
+        (["--stop-when-flat", "-1"], "--stop-when-flat -1.0: must be a number >= 0"),
+    ],
+)
+def test_fidelity_flags_refuse_bad_input(argv, message) -> None:
+    with pytest.raises(UsageError, match=message.replace("(", r"\(")):
+        spec_from_args(build_parser().parse_args(argv))
+
+
+# --------------------------------------------------------------- recorded, and reaching the model
+def test_options_are_recorded_and_reach_the_trained_model(tiny_dataset, tmp_path) -> None:
+    from stable_baselines3 import A2C
+
+    argv = ["--dataset", str(tiny_dataset), "-f", str(tmp_path), *UNTRAINED]
+    argv += ["--adjacency", "cooccurrence", "--branch-norm", *TINY]
+    run = Path(train(build_parser().parse_args(argv))["run"])
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["spec"]["adjacency"] == "cooccurrence" and config["spec"]["branch_norm"]
+    assert config["spec"]["hyperparams"]["max_grad_norm"] == 100.0
+    kwargs = config["extractor_config"]["kwargs"]
+    assert kwargs["adjacency"] == "cooccurrence" and kwargs["branch_norm"] is True
+    ext = A2C.load(run / "final_model.zip").policy.features_extractor
+    g = OMGraph.load(tiny_dataset / "graph.json")
+    assert ext.branch_norms is not None
+    assert np.allclose(ext.gcn.adjacency.numpy(), g.normalized_adjacency(weighted=True))
+
+
+def test_a_config_from_before_the_options_still_resumes(tiny_dataset, tmp_path) -> None:
+    from affnav_sb3.spec import RunSpec, stored_spec
+
+    spec = make_spec("a2c", dataset=str(tiny_dataset)).to_dict()
+    for key in ("adjacency", "branch_norm", "probabilities", "stop_when_flat"):
+        del spec[key]
+    (tmp_path / "config.yml").write_text(yaml.safe_dump({"spec": spec}))
+    old = stored_spec(tmp_path / "config.yml")
+    assert isinstance(old, RunSpec) and old.adjacency == "binary" and old.stop_when_flat == 0.0
+
+
+def test_a_flat_run_stops_before_its_budget(tiny_dataset, tmp_path) -> None:
+    # 100 points of tolerance: flat as soon as there are 10 evaluations (320 steps of 640).
+    argv = ["--dataset", str(tiny_dataset), "-f", str(tmp_path), *UNTRAINED, *TINY]
+    argv[argv.index("64")] = "640"
+    result = train(build_parser().parse_args([*argv, "--stop-when-flat", "100"]))
+    assert result["stopped_flat"] and result["timesteps"] == 320
+    evals = np.load(Path(result["run"]) / "evaluations.npz")
+    assert len(evals["timesteps"]) == 10
