@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from affnav_sb3.dataset.store import write_atomic
-from affnav_sb3.metrics import FLIPS, MANIPULATIONS, TABLE1_GROUPS, compare, summarize
+from affnav_sb3.metrics import END_FIELDS, FLIPS, MANIPULATIONS, TABLE1_GROUPS, compare, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS
 
@@ -233,7 +233,11 @@ def _test_records(
     keep = ("episode_id", "manipulation", "success", "spl", "path_length", "shortest_path_length")
     # What the episode is (for pairing) and where (for the tests clustered by scene).
     keep += ("scene", "floorplan", "affordance", "start")
-    return [{k: r[k] for k in keep} for r in res["records"]]
+    # How each episode ended (where a failure stops), for the figure of stops (fig7.png).
+    return [
+        {**{k: r[k] for k in keep}, **{k: r[k] for k in END_FIELDS if k in r}}
+        for r in res["records"]
+    ]
 
 
 def run_one(

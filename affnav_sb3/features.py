@@ -20,7 +20,6 @@ others wait and then read them.
 from __future__ import annotations
 
 import argparse
-import errno
 import logging
 import os
 import sys
@@ -31,12 +30,13 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
-from affnav_sb3.atomic import atomic_path, build_lock, remove_temporaries
+from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.detections import detector_for_scene
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
 from affnav_sb3.dataset.store import (
     DatasetError,
+    build_once,
     derived_roots,
     sha256_file,
     write_atomic,
@@ -147,23 +147,7 @@ class FeatureTable:
     def _build_locked(self, name: str, path: Path) -> None:
         """Build one scene's rows under its lock: another builder waits, then reads them."""
         sha = path.with_suffix(".sha256")
-        try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            with build_lock(path.with_suffix(".lock")):
-                if not sha.is_file():
-                    # Holding the lock, no live writer of this scene exists: what is left is
-                    # a killed build's.
-                    n = remove_temporaries(path, sha)
-                    if n:
-                        log.info("removed %d temporaries of an interrupted build of %s", n, path)
-                    self._build(name, path)
-        except OSError as e:
-            if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
-                raise
-            raise DatasetError(
-                f"cannot write the feature table {path} ({e.strerror}); set AFFNAV_CACHE to a "
-                "writable folder"
-            ) from None
+        build_once(sha, [path], lambda: self._build(name, path), f"the feature table {path}")
 
     def build_all(self, splits: tuple[str, ...] = ("train", "val", "test")) -> None:
         """Compute (or check) every scene of ``splits`` now, with a progress bar over scenes,

@@ -330,9 +330,15 @@ def _markdown(title: str, cols: list[str], body: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+#: Optional fields of an episode record: how it ended (``done`` or ``timeout``), the final
+#: position, and the movement actions from there to the nearest target place.
+END_FIELDS = ("stopped_by", "position", "distance_left")
+
+
 def record_from_info(info: Mapping) -> dict:
     """The episode record of an AffordanceNav episode, from the ``info`` of its last step."""
     return {
+        **{k: info[k] for k in END_FIELDS if k in info},
         "success": bool(info["is_success"]),
         "path_length": int(info["path_length"]),
         "shortest_path_length": int(info["shortest_path_length"]),

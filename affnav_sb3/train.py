@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from affnav_sb3 import run_folder
 from affnav_sb3.callbacks import AffNavEvalCallback, AtomicCheckpointCallback, ProgressBar
 from affnav_sb3.callbacks import save_atomic as _save_atomic
+from affnav_sb3.dataset.learned_detections import checkpoint_sha
 from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.envs import vector
 from affnav_sb3.features import attach
@@ -341,7 +342,7 @@ def check_resume(run: Path, spec: RunSpec) -> Path:
     ckpt = latest_checkpoint(run)
     if ckpt is None:
         raise UsageError(f"--resume: {run} has no checkpoint to continue from")
-    stored = stored_spec(run / "config.yml")
+    stored = _moved_detector(run, stored_spec(run / "config.yml"), spec)
     diffs = spec_differences(stored, spec)
     if diffs:
         was = ", ".join(f"{f} {_shown(a)}" for f, a, _ in diffs)
@@ -355,6 +356,20 @@ def check_resume(run: Path, spec: RunSpec) -> Path:
             f"not {here[:12]}); pass its --dataset"
         )
     return ckpt
+
+
+def _moved_detector(run: Path, stored: RunSpec, given: RunSpec) -> RunSpec:
+    """``stored`` with the given detector checkpoint in place of the recorded one where the two
+    are the same file at another path (same SHA-256 as the run recorded): the dataset moved."""
+    words = ("auto", "gt", "noisy")
+    if stored.detector == given.detector or {stored.detector, given.detector} & set(words):
+        return stored
+    if not Path(given.detector).is_file():
+        return stored
+    recorded = yaml.safe_load((run / "config.yml").read_text()).get("detector", {})
+    if recorded.get("sha256") == checkpoint_sha(given.detector):
+        return stored.replace(detector=given.detector)
+    return stored
 
 
 def resume_spec(run: Path, given: RunSpec, defaults: RunSpec | None = None) -> RunSpec:

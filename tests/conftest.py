@@ -10,20 +10,36 @@ import pytest
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-@pytest.fixture(scope="session")
-def tiny_dataset(tmp_path_factory):
+def build_tiny(root: Path) -> Path:
+    """The tiny dataset with the real collect command, plus a small learned detector: the env's
+    default detections are its stored rows (the real command, a few seconds), so that every env
+    test reads them as users' envs do."""
     from affnav_sb3.collect import collect
     from affnav_sb3.perception import train_detector
 
-    root = tmp_path_factory.mktemp("data") / "tiny"
     collect("tiny", root, workers=2, quiet=True)
-    # The env's default detections are a learned detector's stored rows: a small one here (the
-    # real command, a few seconds), so that every env test reads them as users' envs do.
     train_detector.main(
         ["--dataset", str(root), "--out", str(root / "detector.pt"), "--backbone", "none"]
         + ["--train-frames", "96", "--val-frames", "48", "--epochs", "1", "--no-progress"]
         + ["--num-threads", "1"]
     )
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """One tiny dataset per test session. With ``AFFNAV_TEST_TINY=PATH`` (local runs; CI leaves
+    it unset) it is built once at PATH and each session works on a copy of it."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    kept = os.environ.get("AFFNAV_TEST_TINY")
+    if not kept:
+        return build_tiny(root)
+    if not (Path(kept) / "detector.pt").is_file():
+        shutil.rmtree(kept, ignore_errors=True)
+        build_tiny(Path(kept))
+    shutil.copytree(kept, root, ignore=shutil.ignore_patterns("features", "*.lock"))
     return root
 
 

@@ -272,6 +272,33 @@ def test_resume_continues_with_a_longer_budget(stopped_run, tmp_path, capsys) ->
     assert evals["timesteps"][-1] == 96 and len(list((logs / "a2c").iterdir())) == 1
 
 
+def test_resume_finds_its_detector_at_a_new_path_by_sha256(tiny_dataset, tmp_path, capsys):
+    """Issue 22 case 8: a run started with --detector PATH resumes with the same checkpoint at
+    another path (the dataset moved); another checkpoint there is still refused."""
+    old, new = tmp_path / "old", tmp_path / "new"
+    for folder in (old, new):
+        folder.mkdir()
+        for name in ("detector.pt", "detector.pt.sha256"):
+            shutil.copy(tiny_dataset / name, folder / name)
+    logs = tmp_path / "logs"
+    untrained = TINY_RUN[: TINY_RUN.index("--detector")] + TINY_RUN[TINY_RUN.index("gt") + 1 :]
+    argv = ["--dataset", str(tiny_dataset), "--eval-freq", "32", "--save-freq", "32"]
+    argv += ["-f", str(logs), *untrained[:-2]]  # -params n_steps:16 goes last
+
+    def train_with(detector: Path, steps: int, *extra: str) -> list[str]:
+        return [*argv, "--detector", str(detector), "-n", str(steps), *extra, *untrained[-2:]]
+
+    main(train_with(old / "detector.pt", 64))
+    shutil.rmtree(old)  # moved
+    main(train_with(new / "detector.pt", 96, "--resume"))
+    run = logs / "a2c" / f"{RUN}_1"
+    assert np.load(run / "evaluations.npz")["timesteps"][-1] == 96
+    other = tmp_path / "other.pt"
+    other.write_bytes((new / "detector.pt").read_bytes() + b"x")
+    out = _error(train_with(other, 128, "--resume"), capsys)
+    assert "was started with --detector" in out and str(other) in out
+
+
 # --------------------------------------------------------------------------- rl_zoo3
 @pytest.mark.parametrize(
     "env, message",

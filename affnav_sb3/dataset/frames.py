@@ -6,7 +6,6 @@ so its pixels equal the live ones exactly.
 
 from __future__ import annotations
 
-import errno
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,10 +13,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from affnav_sb3.atomic import atomic_path, build_lock, remove_temporaries
+from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.episodes import grid_for
 from affnav_sb3.dataset.store import (
     DatasetError,
+    build_once,
     derived_roots,
     frame_paths,
     sha256_file,
@@ -139,23 +139,7 @@ class CacheBackend:
     def _build_locked(self, record: dict) -> None:
         """Render one scene under its lock: a parallel process waits, then reads the frames."""
         *paths, p_sha = self._paths(record["scene"])
-        try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            with build_lock(p_sha.with_suffix(".lock")):
-                if not p_sha.is_file():
-                    # Holding the lock, no live writer of this scene exists: what is left is
-                    # a killed render's.
-                    n = remove_temporaries(*paths, p_sha)
-                    if n:
-                        log.info("removed %d temporaries of an interrupted render of %s", n, p_sha)
-                    self.build(record)
-        except OSError as e:
-            if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
-                raise
-            raise DatasetError(
-                f"cannot write the frame cache {paths[0]} ({e.strerror}); set AFFNAV_CACHE to a "
-                "writable folder"
-            ) from None
+        build_once(p_sha, paths, lambda: self.build(record), f"the frame cache {paths[0]}")
 
     def view(self, record: dict, state: int) -> View:
         rgb, inst, det = self._load(record)

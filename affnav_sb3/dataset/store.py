@@ -12,6 +12,7 @@ DIR/episodes/{val,test}.jsonl
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
@@ -20,9 +21,10 @@ import re
 import shutil
 import tempfile
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from affnav_sb3.atomic import atomic_path, umask, write_atomic
+from affnav_sb3.atomic import atomic_path, build_lock, remove_temporaries, umask, write_atomic
 
 FORMAT_VERSION = 2  # 2: O(p) from 32x32 segmentation, E* with ties
 
@@ -63,6 +65,33 @@ log = logging.getLogger(__name__)
 
 class DatasetError(ValueError):
     """A dataset is missing, corrupt or from another version; the message says how to fix it."""
+
+
+def build_once(
+    sidecar: Path, outputs: Sequence[Path], build: Callable[[], None], what: str
+) -> None:
+    """Run ``build`` (which writes ``outputs``, then ``sidecar`` last) unless ``sidecar`` exists,
+    under the sidecar's lock: a parallel builder waits, then finds it done. Holding the lock,
+    no live writer exists, so temporaries left beside the files are a killed build's and are
+    removed first.
+
+    :param what: the thing built, for the log and the error, e.g. ``"the frame cache X"``.
+    :raises DatasetError: when the folder is not writable (one line: set ``AFFNAV_CACHE``).
+    """
+    try:
+        sidecar.parent.mkdir(parents=True, exist_ok=True)
+        with build_lock(sidecar.with_suffix(".lock")):
+            if not sidecar.is_file():
+                n = remove_temporaries(*outputs, sidecar)
+                if n:
+                    log.info("removed %d temporaries of an interrupted build of %s", n, what)
+                build()
+    except OSError as e:
+        if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
+            raise
+        raise DatasetError(
+            f"cannot write {what} ({e.strerror}); set AFFNAV_CACHE to a writable folder"
+        ) from None
 
 
 def rebuild_hint(root: Path, preset: str | None = None, fresh: bool = False) -> str:

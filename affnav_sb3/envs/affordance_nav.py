@@ -387,6 +387,11 @@ class AffordanceNavEnv(gym.Env):
         info = self._info()
         if terminated or truncated:
             info["is_success"] = success
+            # Where and how the episode ended, for the analysis of failures: Done or the step
+            # limit, the final position, and the movement actions left to the nearest target.
+            info["stopped_by"] = "done" if terminated else "timeout"
+            info["position"] = int(self.grid.decode(self.state)[0])
+            info["distance_left"] = int(self._oracle_dist()[self.state])
         return self._observe(), reward, terminated, truncated, info
 
     def _unknown_affordance(self, text: str):

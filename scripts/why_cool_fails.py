@@ -1,0 +1,99 @@
+"""Why Cool fails (issue 19, item 7): where the quick protocol's models stop, per manipulation,
+and whether they solve Cool in the kitchens they were trained in.
+
+    python scripts/why_cool_fails.py --runs results/quick-bench \
+        --dataset ~/.cache/affnav_sb3/bench --out results/quick-bench/why_cool
+
+For each model (seed 0 by default) it
+
+1. evaluates the best checkpoint on the whole test file again (the env now records how each
+   episode ended: Done or the step limit, where, and how many moves short of a target), and
+2. runs ``--train-episodes`` sampled episodes per manipulation in the training scenes (the env's
+   train split, seeded), with the same sampled actions.
+
+It writes ``outcomes.png`` (how episodes end, per manipulation and model), ``cool_map.png`` (where
+the failed Cool test episodes of the first model stop, on each test kitchen), the test records
+(``<run>_test.json``) and ``summary.json`` (SR per manipulation on train and test scenes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from affnav_sb3.evaluate import ModelAgent, evaluate
+from affnav_sb3.experiments import DETECTION_READERS, run_name
+from affnav_sb3.failures import plot_map, plot_outcomes, shares
+from affnav_sb3.metrics import MANIPULATIONS, record_from_info
+
+
+def train_scene_records(zip_path: Path, dataset: Path, n: int, seed: int) -> list[dict]:
+    """``n`` sampled episodes per manipulation in the training scenes (seeded resets)."""
+    agent = ModelAgent(zip_path, seed=seed)
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="train", **agent.detector)
+    agent.bind(env)
+    base = env.unwrapped
+    table = json.loads((Path(dataset) / "affordances.json").read_text())["affordances"]
+    kinds = {a["phrase"]: a["manipulation"] for a in table}
+    offered = sorted(
+        {a for rec in base.data.scenes.values() if rec["split"] == "train" for a in rec["targets"]}
+    )
+    rng = np.random.default_rng(seed)
+    records = []
+    for m in MANIPULATIONS:
+        affs = [a for a in offered if kinds.get(a) == m]
+        for _ in range(n):
+            obs, _ = env.reset(
+                seed=seed * 100_000 + len(records),
+                options={"affordance": affs[int(rng.integers(len(affs)))]},
+            )
+            agent.reset()
+            while True:
+                obs, _, term, trunc, info = env.step(agent.act(obs, env))
+                if term or trunc:
+                    records.append(record_from_info(info))
+                    break
+    env.close()
+    return records
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, required=True, help="the experiments' --out folder")
+    ap.add_argument("--dataset", type=Path, required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--models", nargs="+", default=["Ours(ALL)", "BASELINE"])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-episodes", type=int, default=100, help="per manipulation")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    tests, summary = {}, {}
+    for model in args.models:
+        name = run_name(model, args.seed, "learned" if model in DETECTION_READERS else "gt")
+        zip_path = (
+            args.runs / "logs" / name / "a2c" / "AffNav-AffordanceNav-v0_1" / "best_model.zip"
+        )
+        res = evaluate(str(zip_path), "test", args.dataset, None, None, 0, args.seed, False, 16)
+        tests[model] = res["records"]
+        (args.out / f"{name}_test.json").write_text(
+            json.dumps({"model": model, "seed": args.seed, "test_sampled": res["records"]}) + "\n"
+        )
+        train = train_scene_records(zip_path, args.dataset, args.train_episodes, args.seed)
+        summary[model] = {"test": shares(res["records"]), "train scenes": shares(train)}
+        for m in MANIPULATIONS:
+            print(
+                f"{model:10s} {m:5s} SR test {100 * summary[model]['test'][m]['success']:5.1f}  "
+                f"train scenes {100 * summary[model]['train scenes'][m]['success']:5.1f}"
+            )
+    plot_outcomes(tests, args.out / "outcomes.png")
+    plot_map(tests[args.models[0]], "Cool", args.dataset, args.out / "cool_map.png")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
