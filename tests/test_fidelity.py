@@ -91,12 +91,10 @@ def test_branch_norm_normalises_every_part(env, tiny_dataset) -> None:
     widths = [p.shape[1] for p in parts]
     assert fused.shape[1] == sum(widths) == plain.fused_dim
     start = 0
-    for w in widths:  # each part is zero-mean, unit-variance per sample (LayerNorm at init; its eps
-        # shrinks the std of a part whose variance is small)
-        chunk = fused[:, start : start + w]
-        assert th.allclose(chunk.mean(1), th.zeros(len(chunk)), atol=1e-4)
-        if w > 1:
-            assert th.allclose(chunk.std(1, unbiased=False), th.ones(len(chunk)), atol=0.05)
+    for w, part in zip(widths, parts, strict=True):  # (x - mean) / sqrt(var + eps), per sample
+        mean, var = part.mean(1, keepdim=True), part.var(1, unbiased=False, keepdim=True)
+        want = (part - mean) / th.sqrt(var + 1e-5)
+        assert th.allclose(fused[:, start : start + w], want, atol=1e-4)
         start += w
     assert not th.allclose(th.cat(parts, 1), fused)
 

@@ -356,10 +356,12 @@ def test_training_is_unchanged_by_the_spec(case: str, tiny_dataset, tmp_path) ->
     got, want = _measure(run), EXPECTED[case]
     assert got["losses"].keys() == want["losses"].keys()
     for tag, values in want["losses"].items():
-        assert got["losses"][tag] == pytest.approx(values, rel=1e-5, abs=1e-7), tag
+        # Another CPU (AMD EPYC here; the numbers were made on an Intel Xeon) sums in another
+        # SIMD order: explained variance moved by 8e-7. A change to training moves it by 1e-3.
+        assert got["losses"][tag] == pytest.approx(values, rel=1e-4, abs=1e-6), tag
     assert got["n_params"] == want["n_params"]
     for key in ("sum", "sum_sq", "weighted"):
-        assert got[key] == pytest.approx(want[key], rel=1e-6), key
+        assert got[key] == pytest.approx(want[key], rel=1e-4), key  # (the other CPU: 2e-5)
 
 
 @pytest.mark.parametrize(
