@@ -6,8 +6,9 @@ and whether they solve Cool in the kitchens they were trained in.
 
 For each model (seed 0 by default) it
 
-1. evaluates the best checkpoint on the whole test file again (the env now records how each
-   episode ended: Done or the step limit, where, and how many moves short of a target), and
+1. reads its test records from the run file, or, for a run made before the env recorded how
+   each episode ended (Done or the step limit, where, how many moves short of a target),
+   evaluates its best checkpoint on the whole test file again, and
 2. runs ``--train-episodes`` sampled episodes per manipulation in the training scenes (the env's
    train split, seeded), with the same sampled actions.
 
@@ -28,10 +29,12 @@ import numpy as np
 from affnav_sb3.evaluate import ModelAgent, evaluate
 from affnav_sb3.experiments import DETECTION_READERS, run_name
 from affnav_sb3.failures import plot_map, plot_outcomes, shares
-from affnav_sb3.metrics import MANIPULATIONS, record_from_info
+from affnav_sb3.metrics import record_from_info
 
 
-def train_scene_records(zip_path: Path, dataset: Path, n: int, seed: int) -> list[dict]:
+def train_scene_records(
+    zip_path: Path, dataset: Path, n: int, seed: int, manipulations: list[str]
+) -> list[dict]:
     """``n`` sampled episodes per manipulation in the training scenes (seeded resets)."""
     agent = ModelAgent(zip_path, seed=seed)
     env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="train", **agent.detector)
@@ -44,7 +47,7 @@ def train_scene_records(zip_path: Path, dataset: Path, n: int, seed: int) -> lis
     )
     rng = np.random.default_rng(seed)
     records = []
-    for m in MANIPULATIONS:
+    for m in manipulations:
         affs = [a for a in offered if kinds.get(a) == m]
         for _ in range(n):
             obs, _ = env.reset(
@@ -68,7 +71,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--models", nargs="+", default=["Ours(ALL)", "BASELINE"])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-episodes", type=int, default=100, help="per manipulation")
+    ap.add_argument("--train-episodes", type=int, default=60, help="per manipulation")
+    ap.add_argument("--manipulations", nargs="+", default=["Cool", "Heat", "Put"])
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     tests, summary = {}, {}
@@ -77,14 +81,20 @@ def main() -> None:
         zip_path = (
             args.runs / "logs" / name / "a2c" / "AffNav-AffordanceNav-v0_1" / "best_model.zip"
         )
-        res = evaluate(str(zip_path), "test", args.dataset, None, None, 0, args.seed, False, 16)
-        tests[model] = res["records"]
-        (args.out / f"{name}_test.json").write_text(
-            json.dumps({"model": model, "seed": args.seed, "test_sampled": res["records"]}) + "\n"
+        run = json.loads((args.runs / "runs" / f"{name}.json").read_text())
+        records = run["test_sampled"]
+        if not all("stopped_by" in r for r in records):  # a run from before the end fields
+            res = evaluate(str(zip_path), "test", args.dataset, None, None, 0, args.seed, False, 16)
+            records = res["records"]
+            (args.out / f"{name}_test.json").write_text(
+                json.dumps({"model": model, "seed": args.seed, "test_sampled": records}) + "\n"
+            )
+        tests[model] = records
+        train = train_scene_records(
+            zip_path, args.dataset, args.train_episodes, args.seed, args.manipulations
         )
-        train = train_scene_records(zip_path, args.dataset, args.train_episodes, args.seed)
-        summary[model] = {"test": shares(res["records"]), "train scenes": shares(train)}
-        for m in MANIPULATIONS:
+        summary[model] = {"test": shares(records), "train scenes": shares(train)}
+        for m in args.manipulations:
             print(
                 f"{model:10s} {m:5s} SR test {100 * summary[model]['test'][m]['success']:5.1f}  "
                 f"train scenes {100 * summary[model]['train scenes'][m]['success']:5.1f}"

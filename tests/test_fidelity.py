@@ -32,8 +32,9 @@ TINY += ["--save-freq", "-1", "--num-threads", "1", "--no-progress", "-params", 
     [
         (np.linspace(0.1, 0.5, 20), 1.0, False),  # rising 2 points per eval: not flat
         ([0.1, 0.3, *([0.40] * 18)], 1.0, True),  # plateau: flat
-        ([0.1, 0.3, *([0.40] * 14), 0.405, 0.41, 0.40, 0.40], 1.0, True),  # +1.0 point: edge
-        ([0.1, 0.3, *([0.40] * 14), 0.42, 0.40, 0.40, 0.40], 1.0, False),  # +2 points: not
+        ([0.1, 0.3, *([0.40] * 14), 0.405, 0.40, 0.40, 0.40], 1.0, True),  # +0.5 point: flat
+        ([0.1, 0.3, *([0.40] * 14), 0.415, 0.40, 0.40, 0.40], 1.0, False),  # +1.5: not flat
+        ([0.1, 0.3, *([0.40] * 14), 0.415, 0.40, 0.40, 0.40], 2.0, True),  # ... within 2
         ([0.1, 0.5, *([0.30] * 18)], 1.0, True),  # peaked early, then fell: flat
         ([0.40] * 9, 1.0, False),  # fewer than 10 evaluations: never flat
         ([0.40] * 20, 0.0, False),  # 0 turns the rule off
