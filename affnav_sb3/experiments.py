@@ -932,7 +932,8 @@ def main(argv: list[str] | None = None) -> None:
         }
         cmd = (
             f"--protocol {args.protocol}, {proto.steps} steps per run, dataset {dataset.name}, "
-            f"detections of {' and '.join(DETECTION_READERS)}: {primary}"
+            f"detections of {' and '.join(m for m in DETECTION_READERS if m not in FIDELITY)}: "
+            f"{primary}"
         )
         nets = {
             (k, v)
