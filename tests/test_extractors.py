@@ -424,7 +424,9 @@ def test_a2c_learns_saves_and_reloads_in_a_fresh_process(graph: OMGraph, tmp_pat
     # The toy task pays for Done only when tool 0 is detected: a policy that learns it says
     # Done far more often when the tool node is lit. Untrained, the two are equal.
     assert abs(done_preference(model)) < 0.02
-    model.learn(4096)
+    # 8192 steps: at 4096 the preference was 0.13 on an AMD EPYC and above 0.25 on an Intel Xeon
+    # (float sums in another order steer a short RL run elsewhere); at 8192 it is 0.76 here.
+    model.learn(8192)
     assert done_preference(model) > 0.25
     space = model.observation_space
     space.seed(1)

@@ -13,5 +13,9 @@ AffNav/AffordanceNav-v0:
   gae_lambda: 1.0
   ent_coef: 0.01
   vf_coef: 0.5
-  max_grad_norm: 0.5
+  # SAVN's A3C clips the gradient norm at 100 (runners/a3c_train.py:
+  # clip_grad_norm_(..., 100.0)); SB3's default of 0.5 clipped OMG from its first update
+  # (norm 0.69 at initialisation) but not BASELINE (0.22). SAVN sums its loss over the rollout
+  # where SB3 averages it, so 100 never binds here either: in effect, no clipping, as in SAVN.
+  max_grad_norm: 100.0
   policy_kwargs: "dict(optimizer_class=th.optim.Adam, optimizer_kwargs=dict(eps=1e-5))"
