@@ -38,6 +38,12 @@ def outcome(record: dict) -> str:
     return "Done elsewhere" if record["stopped_by"] == "done" else "step limit"
 
 
+def manipulation_of(dataset: Path) -> dict[str, str]:
+    """Affordance phrase -> its manipulation, from the dataset's ``affordances.json``."""
+    table = json.loads((Path(dataset) / "affordances.json").read_text())["affordances"]
+    return {a["phrase"]: a["manipulation"] for a in table}
+
+
 def read_records(paths: list[Path]) -> dict[str, list[dict]]:
     """Records with end fields, by model (a run file's ``model``, else the file's folder name).
 
@@ -131,8 +137,7 @@ def plot_map(records: list[dict], manipulation: str, dataset: Path, out: Path) -
     from affnav_sb3.dataset.folder import Dataset
 
     data = Dataset.load(dataset)
-    table = json.loads((Path(dataset) / "affordances.json").read_text())["affordances"]
-    kinds = {a["phrase"]: a["manipulation"] for a in table}
+    kinds = manipulation_of(dataset)
     rs = [r for r in records if r["manipulation"] == manipulation]
     scenes = sorted({r["scene"] for r in rs})
     if not scenes:

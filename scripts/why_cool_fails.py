@@ -28,7 +28,7 @@ import numpy as np
 
 from affnav_sb3.evaluate import ModelAgent, evaluate
 from affnav_sb3.experiments import DETECTION_READERS, run_name
-from affnav_sb3.failures import plot_map, plot_outcomes, shares
+from affnav_sb3.failures import manipulation_of, plot_map, plot_outcomes, shares
 from affnav_sb3.metrics import record_from_info
 
 
@@ -40,8 +40,7 @@ def train_scene_records(
     env = gym.make("AffNav/AffordanceNav-v0", dataset=dataset, split="train", **agent.detector)
     agent.bind(env)
     base = env.unwrapped
-    table = json.loads((Path(dataset) / "affordances.json").read_text())["affordances"]
-    kinds = {a["phrase"]: a["manipulation"] for a in table}
+    kinds = manipulation_of(dataset)
     offered = sorted(
         {a for rec in base.data.scenes.values() if rec["split"] == "train" for a in rec["targets"]}
     )
