@@ -19,7 +19,9 @@ import logging
 import os
 import re
 import shutil
+import sqlite3
 import tempfile
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -169,12 +171,73 @@ def frame_paths(
     return tuple(base.with_suffix(s) for s in (".rgb.npy", ".inst.npy", ".det.npy", ".sha256"))
 
 
-def sha256_file(path: Path) -> str:
+#: Digests already computed, by what ``stat`` says of each file. Like git's index and DVC's
+#: state database, a file whose device, inode, size, mtime and ctime are unchanged is not read
+#: again: every run start checks every table and frame file of a dataset (17 GB for ``bench``),
+#: which costs minutes when read, milliseconds when looked up. ctime cannot be set back by a
+#: user, so a file edited in place and re-dated is read again.
+DIGESTS = DEFAULT_ROOT / "digests.sqlite"
+#: Smaller files are read again: that costs less than the lookup.
+DIGEST_MIN_BYTES = 1 << 20
+#: A digest is recorded only for a file unchanged this long (nanoseconds), as git refuses
+#: "racy" index entries: file times are coarser than a write, so a file hashed just after a
+#: write could change again with the same times.
+_SETTLED_NS = 2_000_000_000
+_DIGEST_DB: dict[int, sqlite3.Connection | None] = {}
+
+
+def _digest_db() -> sqlite3.Connection | None:
+    """This process's connection to :data:`DIGESTS` (None where it cannot be opened: then
+    every file is read). One per process: a sqlite connection must not cross a fork."""
+    pid = os.getpid()
+    if pid not in _DIGEST_DB:
+        try:
+            DIGESTS.parent.mkdir(parents=True, exist_ok=True)
+            db = sqlite3.connect(DIGESTS, timeout=30)
+            with db:
+                db.execute(
+                    "CREATE TABLE IF NOT EXISTS digest (dev INTEGER, ino INTEGER, stamp TEXT, "
+                    "sha256 TEXT, PRIMARY KEY (dev, ino))"
+                )
+            _DIGEST_DB[pid] = db
+        except (OSError, sqlite3.Error) as e:
+            log.debug("no digest cache at %s (%s): every file is read", DIGESTS, e)
+            _DIGEST_DB[pid] = None
+    return _DIGEST_DB[pid]
+
+
+def _read_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def sha256_file(path: Path) -> str:
+    """The SHA-256 of ``path``'s bytes, read once per file version (see :data:`DIGESTS`).
+
+    :param path: a file.
+    """
+    st = os.stat(path)
+    db = _digest_db() if st.st_size >= DIGEST_MIN_BYTES else None
+    if db is None:
+        return _read_sha256(path)
+    key, stamp = (st.st_dev, st.st_ino), f"{st.st_size} {st.st_mtime_ns} {st.st_ctime_ns}"
+    try:
+        row = db.execute("SELECT stamp, sha256 FROM digest WHERE dev=? AND ino=?", key).fetchone()
+    except sqlite3.Error:
+        row = None
+    if row is not None and row[0] == stamp:
+        return row[1]
+    sha = _read_sha256(path)
+    if time.time_ns() - max(st.st_mtime_ns, st.st_ctime_ns) > _SETTLED_NS:
+        try:
+            with db:
+                db.execute("INSERT OR REPLACE INTO digest VALUES (?, ?, ?, ?)", (*key, stamp, sha))
+        except sqlite3.Error as e:  # a read-only or locked cache: the next run reads it again
+            log.debug("digest of %s not recorded: %s", path, e)
+    return sha
 
 
 def dumps(obj) -> str:
