@@ -67,9 +67,9 @@ class ModelAgent:
         check_dataset(self.model, base.data.root, env.observation_space)
         extractor = self.model.policy.features_extractor
         if self.features and hasattr(extractor, "frozen_networks"):
-            from affnav_sb3.features import attach
+            from affnav_sb3.features import attach, model_table_dtype
 
-            attach(extractor, base.data.root, base.size)
+            attach(extractor, base.data.root, base.size, dtype=model_table_dtype(self.model))
 
     def act(self, obs, env) -> int:
         action, self.state = self.model.predict(

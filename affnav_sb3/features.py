@@ -6,8 +6,14 @@ SAVN never runs its ResNet while training: it reads one pre-extracted feature ma
 state. This module does the same for any extractor with the
 :class:`~affnav_sb3.extractors.frozen.FrozenFeatures` mixin. It runs the extractor's own
 :meth:`network_rows` over every frame of the dataset's frame cache, in the dataset's frame order
-(the env's ``frame_index``), and writes one float32 row per frame, one ``.npy`` per scene, beside
-the frames. ``train``, ``evaluate`` and ``experiments`` build each scene's rows on first use.
+(the env's ``frame_index``), and writes one row per frame, one ``.npy`` per scene, beside the
+frames. ``train``, ``evaluate`` and ``experiments`` build each scene's rows on first use.
+
+Rows are float32, or float16 with ``train --features table-fp16`` (:data:`TABLE_DTYPES`): half
+the disk and page cache (``bench``'s encoder table is 9.1 GB in float32), at a relative rounding
+of at most 2**-11 per value. The two are separate tables, in separate folders, and each file's
+dtype is checked when it is opened, so one is never read as the other. Either way the extractor
+receives float32.
 
 A table holds one frozen network's outputs. It is named and checked by the dataset manifest's
 SHA-256 and the network's ``network_key`` (its weights, output layout and frame size), and it
@@ -46,25 +52,58 @@ from affnav_sb3.progress_log import ProgressLog
 log = logging.getLogger(__name__)
 BATCH = 256
 _VERIFIED: dict[str, np.ndarray] = {}
+#: ``--features`` choices that read a table, and the dtype of its rows.
+TABLE_DTYPES = {"table": np.dtype(np.float32), "table-fp16": np.dtype(np.float16)}
 
 
-def table_dir(dataset: str | os.PathLike[str], network: str, key: str, image_size: int) -> Path:
-    """Where the table of one (dataset version, frozen network, frame size) is built.
+def table_dtype(features: str) -> np.dtype:
+    """The row dtype of ``--features`` ``features``; ``live`` models are evaluated on float32
+    tables, which give their live outputs (``tests/test_frozen.py``).
+
+    :param features: a ``--features`` choice (``table``, ``table-fp16`` or ``live``).
+    """
+    return TABLE_DTYPES.get(features, TABLE_DTYPES["table"])
+
+
+def model_table_dtype(model) -> np.dtype:
+    """The row dtype of the tables a saved model trained on (float32 for models saved before
+    float16 tables, which record no ``features``).
+
+    :param model: a loaded SB3 model (its ``affnav`` record, :func:`affnav_sb3.models.stamp`).
+    """
+    return table_dtype((getattr(model, "affnav", None) or {}).get("features", "table"))
+
+
+def table_dir(
+    dataset: str | os.PathLike[str],
+    network: str,
+    key: str,
+    image_size: int,
+    dtype: np.dtype = TABLE_DTYPES["table"],
+) -> Path:
+    """Where the table of one (dataset version, frozen network, frame size, dtype) is built.
 
     :param network: the network's name in the extractor (``classifier``, ``encoder``, ...).
     :param key: its ``network_key``.
+    :param dtype: its rows' dtype, a value of :data:`TABLE_DTYPES`.
     """
-    return table_dirs(dataset, network, key, image_size)[0]
+    return table_dirs(dataset, network, key, image_size, dtype)[0]
 
 
 def table_dirs(
-    dataset: str | os.PathLike[str], network: str, key: str, image_size: int
+    dataset: str | os.PathLike[str],
+    network: str,
+    key: str,
+    image_size: int,
+    dtype: np.dtype = TABLE_DTYPES["table"],
 ) -> tuple[Path, ...]:
     """Where that table is read from, first to last: :func:`table_dir`, then the read-only
     dataset folder's own copy (see :func:`~affnav_sb3.dataset.store.derived_roots`)."""
     root = Path(dataset).expanduser().resolve()
     manifest = sha256_file(root / "manifest.json")
-    name = f"{manifest[:16]}_{network}_{key[:16]}_{image_size}"
+    # float32 keeps the name it had before float16 tables existed, so those tables stay valid.
+    suffix = "" if np.dtype(dtype) == np.float32 else f"_{np.dtype(dtype).name}"
+    name = f"{manifest[:16]}_{network}_{key[:16]}_{image_size}{suffix}"
     return tuple(base / "features" / name for base in derived_roots(root))
 
 
@@ -80,6 +119,8 @@ class FeatureTable:
     :param network: the name of one of its frozen networks.
     :param image_size: the env's frame size.
     :param progress: show a progress bar while a scene is computed.
+    :param dtype: the rows' dtype on disk, a value of :data:`TABLE_DTYPES` (rows are read as
+        float32).
     """
 
     def __init__(
@@ -89,13 +130,17 @@ class FeatureTable:
         network: str,
         image_size: int = 64,
         progress: bool = True,
+        dtype: np.dtype = TABLE_DTYPES["table"],
     ) -> None:
         self.root = Path(dataset).expanduser().resolve()
         self.data = Dataset.load(self.root)
         self.extractor, self.size, self.progress = extractor, int(image_size), progress
         self.network = network
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in TABLE_DTYPES.values():
+            raise ValueError(f"unknown table dtype {self.dtype}; valid: float32, float16")
         self.key = extractor.network_key(network)
-        self.folders = table_dirs(self.root, network, self.key, self.size)
+        self.folders = table_dirs(self.root, network, self.key, self.size, self.dtype)
         self.folder = self.folders[0]
         self.names = list(self.data.manifest["scenes"])
         self.offsets = np.array([self.data.frame_offsets[n] for n in self.names] + [self.n_frames])
@@ -140,7 +185,13 @@ class FeatureTable:
                         f"feature table {path} does not match {sha.name}; delete "
                         f"{path.parent} and rerun (tables are rebuilt lazily)"
                     )
-                _VERIFIED[str(path)] = np.load(path, mmap_mode="r")
+                rows = np.load(path, mmap_mode="r")
+                if rows.dtype != self.dtype:  # e.g. a float32 file copied into a float16 table
+                    raise DatasetError(
+                        f"feature table {path} holds {rows.dtype} rows, its folder {self.dtype}; "
+                        f"delete {path.parent} and rerun (tables are rebuilt lazily)"
+                    )
+                _VERIFIED[str(path)] = rows
             self._scenes[k] = _VERIFIED[str(path)]
         return self._scenes[k]
 
@@ -161,7 +212,7 @@ class FeatureTable:
     def _build(self, name: str, path: Path) -> None:
         cache = CacheBackend(self.root, self.size, lambda r: detector_for_scene(r, self.data.tools))
         rgb = cache._load(self.data.scenes[name])[0]
-        rows = np.empty((len(rgb), self.shape[1]), dtype=np.float32)
+        rows = np.empty((len(rgb), self.shape[1]), dtype=self.dtype)
         bar = tqdm(
             total=len(rgb),
             desc=f"{self.network} features {name}",
@@ -188,14 +239,16 @@ def attach(
     image_size: int = 64,
     progress: bool = True,
     build: tuple[str, ...] = (),
+    dtype: np.dtype = TABLE_DTYPES["table"],
 ) -> list[FeatureTable]:
     """Attach the (lazily built) feature tables of every frozen network of ``extractor``.
 
     :param build: splits whose scenes are computed now rather than at their first visit.
+    :param dtype: the tables' row dtype (:func:`table_dtype` of the run's ``--features``).
     """
     tables = []
     for name in extractor.frozen_networks:
-        table = FeatureTable(dataset, extractor, name, image_size, progress)
+        table = FeatureTable(dataset, extractor, name, image_size, progress, dtype)
         if build:
             table.build_all(build)
         extractor.attach_feature_table(name, table, table.key)
@@ -217,16 +270,15 @@ def main(argv: list[str] | None = None) -> None:
         extractor = model.policy.features_extractor
         if not hasattr(extractor, "frozen_networks"):
             raise UsageError(f"{args.model}'s extractor has no frozen networks")
-        tables = attach(extractor, dataset, args.image_size, build=("train", "val", "test"))
+        dtype = model_table_dtype(model)
+        tables = attach(extractor, dataset, args.image_size, True, ("train", "val", "test"), dtype)
     except (ValueError, FileNotFoundError, DatasetError, UsageError) as e:
         sys.exit(f"error: {e}")
     for t in tables:
-        mb = t.shape[0] * t.shape[1] * 4 / 1e6
-        print(f"{t.network}: {t.shape[0]} frames x {t.shape[1]} floats ({mb:.0f} MB) in {t.folder}")
-
-
-if __name__ == "__main__":
-    main()
+        mb = t.shape[0] * t.shape[1] * t.dtype.itemsize / 1e6
+        print(
+            f"{t.network}: {t.shape[0]} frames x {t.shape[1]} {t.dtype} ({mb:.0f} MB) in {t.folder}"
+        )
 
 
 class FeatureTableCallback(BaseCallback):
@@ -236,16 +288,24 @@ class FeatureTableCallback(BaseCallback):
 
     :param dataset: the dataset folder the env reads.
     :param image_size: the env's frame size.
+    :param features: ``table`` (float32 rows) or ``table-fp16`` (:data:`TABLE_DTYPES`).
     """
 
-    def __init__(self, dataset: str, image_size: int = 64) -> None:
+    def __init__(self, dataset: str, image_size: int = 64, features: str = "table") -> None:
         super().__init__()
-        self.dataset, self.image_size = dataset, image_size
+        if features not in TABLE_DTYPES:
+            raise ValueError(f"unknown features {features!r}; valid: {', '.join(TABLE_DTYPES)}")
+        self.dataset, self.image_size, self.features = dataset, image_size, features
 
     def _on_training_start(self) -> None:
         extractor = self.model.policy.features_extractor
         if hasattr(extractor, "frozen_networks"):
-            attach(extractor, self.dataset, self.image_size)
+            dtype = TABLE_DTYPES[self.features]
+            attach(extractor, self.dataset, self.image_size, dtype=dtype)
 
     def _on_step(self) -> bool:
         return True
+
+
+if __name__ == "__main__":
+    main()

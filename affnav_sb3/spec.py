@@ -46,7 +46,7 @@ EXTRACTORS = {
     "objnav": "objnav",
     "intexp": "intexp",
 }
-FEATURES = ("table", "live")
+FEATURES = ("table", "table-fp16", "live")
 #: ``--vec-env``: ``vector`` batches the cache backend (:mod:`affnav_sb3.envs.vector`), ``auto``
 #: picks it where it applies.
 VEC_ENVS = ("dummy", "subproc", "vector", "auto")

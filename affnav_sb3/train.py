@@ -32,7 +32,7 @@ from affnav_sb3.callbacks import save_atomic as _save_atomic
 from affnav_sb3.dataset.learned_detections import checkpoint_sha
 from affnav_sb3.dataset.store import DatasetError, write_atomic
 from affnav_sb3.envs import vector
-from affnav_sb3.features import attach
+from affnav_sb3.features import TABLE_DTYPES, attach
 from affnav_sb3.models import (
     ALGOS,
     UsageError,
@@ -165,7 +165,7 @@ def _add_network_flags(ap: argparse.ArgumentParser) -> None:
         "--features",
         default="table",
         help=f"one of {', '.join(FEATURES)}: frozen outputs from the offline feature table "
-        "(built once) or computed live",
+        "(built once; table-fp16: float16 rows, half the disk) or computed live",
     )
     ap.add_argument(
         "--word-vectors",
@@ -436,6 +436,7 @@ def build_model(spec: RunSpec, env: VecEnv, resolved: Resolved, tb: str, ckpt: P
         resolved.dataset,
         algo=spec.algo,
         extractor=spec.extractor,
+        features=spec.features,  # the dtype of the tables that evaluate attaches
         detector=resolved.detector,
         # evaluate finds the detector by this in a dataset that moved (resolve.relocate_detector)
         detector_sha256=resolved.detector_record().get("sha256"),
@@ -489,10 +490,11 @@ def learn(spec: RunSpec, run: Path, resolved: Resolved, ckpt: Path | None, tb: s
         write_config(run, spec, resolved, (train_kwargs, eval_kwargs))
     env = make_train_env(spec, train_kwargs)
     model = build_model(spec, env, resolved, tb, ckpt)
-    if spec.features == "table":
+    if spec.features in TABLE_DTYPES:
         size = env.observation_space["rgb"].shape[-1]
         ext = model.policy.features_extractor
-        attach(ext, resolved.dataset, size, progress, build=("train", "val"))
+        dtype = TABLE_DTYPES[spec.features]
+        attach(ext, resolved.dataset, size, progress, ("train", "val"), dtype)
     evaluator, saver = make_callbacks(spec, run, model, eval_kwargs, ckpt is not None)
     callbacks = [evaluator, saver] + ([ProgressBar(spec.n_timesteps)] if progress else [])
     t0 = time.time()

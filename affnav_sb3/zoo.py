@@ -57,7 +57,10 @@ def zoo_hyperparams(algo: str) -> dict:
         policy_kwargs.pop("bf16", None)
     env_kwargs, _ = env_kwargs_of(spec, resolved)
     # rl_zoo3 builds the model itself; this callback gives it the offline frozen features.
-    callback = [{"affnav_sb3.features.FeatureTableCallback": {"dataset": str(resolved.dataset)}}]
+    table = {"dataset": str(resolved.dataset), "features": spec.features}
+    callback = (
+        [] if spec.features == "live" else [{"affnav_sb3.features.FeatureTableCallback": table}]
+    )
     return {
         ENV_ID: {
             **spec.hyperparams,

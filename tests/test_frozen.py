@@ -108,6 +108,54 @@ def test_a_table_of_other_networks_is_refused(tiny_dataset, frozen_nets) -> None
     assert rgb.network_key("encoder") == trained.network_key("encoder")
 
 
+def test_float16_rows_equal_float32_rows_and_are_never_misread(
+    tiny_dataset, frozen_nets, monkeypatch
+) -> None:
+    import shutil
+
+    from affnav_sb3 import features
+    from affnav_sb3.dataset.store import DatasetError
+
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset)
+    ext = _extractor(env, tiny_dataset, frozen_nets)
+    scene = smallest_scene(tiny_dataset, "train")
+    start = env.unwrapped.data.frame_offsets[scene]
+    rows = np.arange(start, start + 64)
+    for name in ext.frozen_networks:
+        full = features.FeatureTable(tiny_dataset, ext, name, 64, progress=False)
+        half = features.FeatureTable(tiny_dataset, ext, name, 64, False, np.float16)
+        assert half.folder != full.folder and half.folder.name.endswith("_float16")
+        got, want = half[rows], full[rows]
+        assert got.dtype == np.float32 and np.load(half.folder / f"{scene}.npy").dtype == np.float16
+        assert np.abs(want).max() > 0.01  # rows worth comparing
+        # float16 keeps 11 significant bits: half an ulp is 2**-11 of the value (2**-25 absolute
+        # below float16's smallest normal, 6.1e-5).
+        np.testing.assert_allclose(got, want, rtol=2**-11, atol=2**-25)
+    # A float32 file under a float16 table, with a sidecar that matches its bytes, is refused.
+    path = half.folder / f"{scene}.npy"
+    shutil.copy(full.folder / f"{scene}.npy", path)
+    sidecar = f"{half.key} {features.sha256_file(path)}\n"
+    path.with_suffix(".sha256").write_text(sidecar)
+    monkeypatch.setattr(features, "_VERIFIED", {})
+    again = features.FeatureTable(tiny_dataset, ext, name, 64, False, np.float16)
+    with pytest.raises(DatasetError, match="holds float32 rows, its folder float16"):
+        again[rows]
+
+
+def test_features_table_fp16_is_what_the_model_trains_and_evaluates_on(
+    tiny_dataset, tmp_path
+) -> None:
+    from affnav_sb3.evaluate import ModelAgent
+
+    run = _train(tiny_dataset, tmp_path, *UNTRAINED, "--detector", "gt", "--features", "table-fp16")
+    assert yaml.safe_load((run / "config.yml").read_text())["spec"]["features"] == "table-fp16"
+    env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val", detector="gt")
+    agent = ModelAgent(run / "best_model.zip", env=env)
+    assert agent.model.affnav["features"] == "table-fp16"
+    tables = agent.model.policy.features_extractor._tables
+    assert tables and {t.dtype for t in tables.values()} == {np.dtype(np.float16)}
+
+
 def test_a2c_gives_the_same_losses_from_table_and_from_frames(tiny_dataset, frozen_nets) -> None:
     from stable_baselines3 import A2C
     from stable_baselines3.common.env_util import make_vec_env
