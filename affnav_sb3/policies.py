@@ -9,7 +9,7 @@ plus two things that only pay at wide batches on a CPU.
 - **No unread frames.** An extractor that reads a frame only through frozen networks, all of
   them reading offline tables, never reads ``rgb`` (its ``unread_keys()``); the policy leaves
   such keys out before SB3's ``preprocess_obs``, which would otherwise convert every uint8
-  frame to float on every step.
+  frame to float on every step, and before ``obs_to_tensor`` in ``predict``, which copies it.
 
 Models saved with SB3's own policy class load and predict as before; ``bf16`` is saved with
 the policy (``_get_constructor_parameters``), so a loaded model runs as it was trained.
@@ -63,6 +63,14 @@ class AffNavPolicy(MultiInputActorCriticPolicy):
             extractors = [self.pi_features_extractor, self.vf_features_extractor]
         keys = [set(getattr(e, "unread_keys", tuple)()) for e in extractors]
         return set.intersection(*keys)
+
+    def obs_to_tensor(self, observation: Any) -> tuple[Any, bool]:
+        # predict's route (evaluation): SB3 deep-copies and converts every key; the unread
+        # frame was 8% of a test evaluation's time (py-spy, Ours(ALL) on bench).
+        unread = self._unread(None)
+        if unread and isinstance(observation, dict):
+            observation = {k: v for k, v in observation.items() if k not in unread}
+        return super().obs_to_tensor(observation)
 
     def extract_features(self, obs: Any, features_extractor: Any = None) -> Any:
         unread = self._unread(features_extractor)

@@ -55,6 +55,8 @@ def test_an_unread_frame_is_left_out_and_changes_nothing(tiny_dataset):
     assert extractor.unread_keys() == ("rgb",)
     obs = model.env.reset()
     tensors, _ = policy.obs_to_tensor(obs)
+    assert "rgb" not in tensors  # predict's route never copies the frame
+    tensors["rgb"] = th.as_tensor(obs["rgb"])
     seen = {}
     hook = extractor.register_forward_pre_hook(lambda m, a: seen.update(keys=set(a[0])))
     with th.no_grad():
@@ -63,6 +65,9 @@ def test_an_unread_frame_is_left_out_and_changes_nothing(tiny_dataset):
         assert th.equal(policy.extract_features(scrambled), features)
     hook.remove()
     assert "rgb" not in seen["keys"]
+    greedy, _ = model.predict(obs, deterministic=True)
+    noise = np.random.default_rng(0).integers(0, 255, obs["rgb"].shape, dtype=np.uint8)
+    assert np.array_equal(model.predict(dict(obs, rgb=noise), deterministic=True)[0], greedy)
     extractor.attach_feature_table("classifier", None)  # a network without a table: reads it
     assert extractor.unread_keys() == ()
 
