@@ -56,7 +56,8 @@ class AffNavEvalCallback(BaseCallback):
     """Every ``eval_freq`` calls (0: never), run a fixed subset of ``n_episodes`` val episodes
     (sampled, seeded), log ``eval/success_rate``, ``eval/spl`` and ``eval/sr_<manipulation>``,
     keep ``best_model.zip`` and append to ``evaluations.npz``. Also logs rollout SR/SPL and
-    env-steps/s.
+    env-steps/s, and counts the training episodes that have ended (``episodes`` in
+    ``evaluations.npz``: Fig. 5's x axis, which the paper gives in training episodes).
 
     The subset is :func:`~affnav_sb3.dataset.episodes.stratified_subset`: every manipulation
     in proportion and every val scene present, so the best model is not picked on one kitchen.
@@ -88,6 +89,7 @@ class AffNavEvalCallback(BaseCallback):
         self.n_episodes, self.eval_freq = n_episodes, eval_freq
         self.best_sr, self.best_spl, self.best_step = -1.0, 0.0, 0
         self.history: list[tuple[int, float, float]] = []
+        self.episodes: list[float] = []  # training episodes ended by each evaluation
         # Val SR per manipulation at each evaluation (NaN where the subset has none): Fig. 5b.
         self.per_manipulation: dict[str, list[float]] = {m: [] for m in MANIPULATIONS}
         self._t, self._steps = time.time(), 0
@@ -98,15 +100,20 @@ class AffNavEvalCallback(BaseCallback):
             self.history = list(
                 zip(d["timesteps"].tolist(), d["success_rate"].tolist(), d["spl"].tolist())
             )
-            for m in MANIPULATIONS:
-                key = f"sr_{m.lower()}"
+
+            def column(key: str) -> list[float]:  # NaN where a run from before the key has none
                 saved = d[key].tolist() if key in d else []
-                self.per_manipulation[m] = saved + [float("nan")] * (len(self.history) - len(saved))
+                return saved + [float("nan")] * (len(self.history) - len(saved))
+
+            for m in MANIPULATIONS:
+                self.per_manipulation[m] = column(f"sr_{m.lower()}")
+            self.episodes = column("episodes")
             if resume_step is not None:
                 keep = [h[0] <= resume_step for h in self.history]
                 self.history = [h for h, k in zip(self.history, keep) if k]
                 for m, v in self.per_manipulation.items():
                     self.per_manipulation[m] = [x for x, k in zip(v, keep) if k]
+                self.episodes = [x for x, k in zip(self.episodes, keep) if k]
             if self.history:
                 k = int(np.argmax([h[1] for h in self.history]))
                 self.best_step, self.best_sr, self.best_spl = self.history[k]
@@ -117,10 +124,22 @@ class AffNavEvalCallback(BaseCallback):
         """Whether the val curve so far is flat (always False without ``stop_when_flat``)."""
         return is_flat([h[1] for h in self.history], self.stop_when_flat)
 
+    @property
+    def train_episodes(self) -> int:
+        """Training episodes ended so far. Kept in the model's ``affnav`` record, which SB3
+        saves with every checkpoint, so that a resumed run counts on from its checkpoint."""
+        meta = getattr(self.model, "affnav", None)
+        return int(meta.get("train_episodes", 0)) if isinstance(meta, dict) else 0
+
     def _on_step(self) -> bool:
         if self.flat:  # a resumed run that had already flattened trains no further
             log.info("val SR curve flat within %s points: stopping", self.stop_when_flat)
             return False
+        ended = int(np.sum(self.locals["dones"]))
+        if ended:
+            if not isinstance(getattr(self.model, "affnav", None), dict):
+                self.model.affnav = {}  # a model built outside affnav_sb3.train (rl_zoo3)
+            self.model.affnav["train_episodes"] = self.train_episodes + ended
         for info, done in zip(self.locals["infos"], self.locals["dones"]):
             if done and "is_success" in info:
                 self._rollout.append(info)
@@ -166,6 +185,7 @@ class AffNavEvalCallback(BaseCallback):
                 self.logger.record(f"eval/sr_{m.lower()}", s["manipulations"][m]["sr"])
         step = model.num_timesteps
         self.history.append((step, sr, spl_))
+        self.episodes.append(float(self.train_episodes))
         for m in MANIPULATIONS:
             n = s["manipulations"][m]["n"]
             self.per_manipulation[m].append(s["manipulations"][m]["sr"] if n else float("nan"))
@@ -176,7 +196,14 @@ class AffNavEvalCallback(BaseCallback):
         t, a, b = zip(*self.history)
         per = {f"sr_{m.lower()}": np.array(v) for m, v in self.per_manipulation.items()}
         with atomic_path(self.run / "evaluations.npz", ".npz") as tmp:
-            np.savez(tmp, timesteps=np.array(t), success_rate=np.array(a), spl=np.array(b), **per)
+            np.savez(
+                tmp,
+                timesteps=np.array(t),
+                success_rate=np.array(a),
+                spl=np.array(b),
+                episodes=np.array(self.episodes),
+                **per,
+            )
         self.logger.dump(step)
         return s
 

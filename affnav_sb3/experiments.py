@@ -537,19 +537,35 @@ def write_tables(
 
 
 # -------------------------------------------------------------------------------- figures
+def fig5_axis(results: dict[str, list[dict]]) -> tuple[str, str]:
+    """Fig. 5's x axis: training episodes, as the paper's, when every run's curve counts them
+    (runs made before the count have env steps only), else env steps."""
+    curves = [r["curve"] for rs in results.values() for r in rs if "curve" in r]
+    counted = curves and all(
+        "episodes" in c and np.isfinite(np.asarray(c["episodes"], dtype=float)).all()
+        for c in curves
+    )
+    return ("episodes", "training episodes") if counted else ("timesteps", "env steps")
+
+
 def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
-    """Fig. 5a (val SR vs env steps, mean ± sd per method) and 5b (Ours per manipulation)."""
+    """Fig. 5a (val SR vs training episodes, mean ± sd per method) and 5b (Ours per
+    manipulation); env steps where a run does not count episodes (:func:`fig5_axis`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    axis, xlabel = fig5_axis(results)
 
     def band(ax, rs, key, label):
         curves = [r["curve"] for r in rs if key in r.get("curve", {})]
         if not curves:
             return
         n = min(len(c["timesteps"]) for c in curves)
-        x = np.asarray(curves[0]["timesteps"][:n])
+        # Seeds end their evaluations at the same steps, not after the same episodes: the
+        # band is drawn at the seeds' mean episode count.
+        x = np.mean([np.asarray(c[axis][:n], dtype=float) for c in curves], axis=0)
         y = np.array([c[key][:n] for c in curves]) * 100
         ax.plot(x, y.mean(0), label=label)
         if len(y) > 1:
@@ -561,7 +577,7 @@ def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6, 4))
     for m, rs in results.items():
         band(ax, rs, "success_rate", m)
-    ax.set(xlabel="env steps", ylabel="val SR (%)", title="Fig. 5a: val success rate")
+    ax.set(xlabel=xlabel, ylabel="val SR (%)", title="Fig. 5a: val success rate")
     ax.legend(fontsize=7)
     fig.tight_layout()
     paths.append(out / "fig5a.png")
@@ -570,7 +586,7 @@ def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6, 4))
     for man in MANIPULATIONS:
         band(ax, results.get("Ours(ALL)", []), f"sr_{man.lower()}", man)
-    ax.set(xlabel="env steps", ylabel="val SR (%)", title="Fig. 5b: Ours(ALL) per manipulation")
+    ax.set(xlabel=xlabel, ylabel="val SR (%)", title="Fig. 5b: Ours(ALL) per manipulation")
     if ax.lines:  # no Ours(ALL) run among the results: an empty figure, no legend
         ax.legend(fontsize=7)
     fig.tight_layout()

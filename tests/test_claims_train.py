@@ -191,3 +191,35 @@ def test_evaluation_does_not_shift_the_training_rng(base_run, tiny_dataset, tmp_
     assert not (alone / "evaluations.npz").exists()
     assert len(_evaluations(base_run)["timesteps"]) == 4
     _assert_same_params(base_run / "final_model.zip", alone / "final_model.zip")
+
+
+def test_training_episodes_are_counted_and_carried_by_checkpoints(tiny_dataset, tmp_path) -> None:
+    # Fig. 5's x axis. SB3's own ep_info_buffer (Monitor's episode records, up to 100) is the
+    # independent count: every ended episode, and only those.
+    import gymnasium as gym
+    from stable_baselines3 import A2C
+
+    from affnav_sb3.callbacks import AffNavEvalCallback
+    from affnav_sb3.envs.vector import make_train_env
+
+    kwargs = {"dataset": str(tiny_dataset), "detector": "gt"}
+    env = make_train_env("AffNav/AffordanceNav-v0", 2, 0, kwargs, "vector")
+    val = [gym.make("AffNav/AffordanceNav-v0", split="val", **kwargs)]
+
+    def callback(run_dir: Path, resume_step=None) -> AffNavEvalCallback:
+        return AffNavEvalCallback(val, run_dir, 2, 40, resume_step=resume_step)
+
+    model = A2C("MultiInputPolicy", env, n_steps=16, seed=0, device="cpu")
+    model.learn(256, callback=callback(tmp_path))
+    counted = model.affnav["train_episodes"]
+    assert 0 < counted == len(model.ep_info_buffer) < 100
+    curve = _evaluations(tmp_path)["episodes"]
+    assert len(curve) == 3 and np.all(np.diff(curve) >= 0) and curve[-1] <= counted
+    model.save(tmp_path / "ckpt.zip")
+    resumed = A2C.load(tmp_path / "ckpt.zip", env=env, device="cpu")
+    assert resumed.affnav["train_episodes"] == counted  # the checkpoint carries the count
+    resumed.learn(128, callback=callback(tmp_path, resume_step=256), reset_num_timesteps=False)
+    # SB3 saves ep_info_buffer with the model, so it too counts on across the resume.
+    assert counted < resumed.affnav["train_episodes"] == len(resumed.ep_info_buffer) < 100
+    after = _evaluations(tmp_path)["episodes"]
+    assert after[:3].tolist() == curve.tolist() and after[-1] >= counted

@@ -227,3 +227,15 @@ def test_ray_local_runs_each_job_as_a_task(tiny_dataset, tmp_path, monkeypatch):
         name = f"runs/RANDOM_s{seed}.json"
         ray_run, serial = (json.loads((tmp_path / d / name).read_text()) for d in ("ray", "serial"))
         assert ray_run["test_sampled"] == serial["test_sampled"]
+
+
+def test_fig5_is_drawn_against_training_episodes_when_every_run_counts_them():
+    from affnav_sb3.experiments import fig5_axis
+
+    counted = {"curve": {"timesteps": [10, 20], "episodes": [3.0, 7.0], "success_rate": [0, 1]}}
+    older = {"curve": {"timesteps": [10, 20], "success_rate": [0, 1]}}
+    resumed_old = {"curve": {**counted["curve"], "episodes": [float("nan"), 7.0]}}
+    assert fig5_axis({"A": [counted], "B": [counted]}) == ("episodes", "training episodes")
+    assert fig5_axis({"A": [counted], "B": [older]}) == ("timesteps", "env steps")
+    assert fig5_axis({"A": [counted, resumed_old]}) == ("timesteps", "env steps")
+    assert fig5_axis({"RANDOM": [{"summary": {}}]}) == ("timesteps", "env steps")
