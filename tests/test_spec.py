@@ -47,7 +47,7 @@ def test_a_spec_round_trips_through_yaml(argv: list[str]) -> None:
         ("algo", "dqn", "unknown --algo 'dqn'; valid: a2c, ppo, recurrent_ppo"),
         ("extractor", "cnn", "unknown --extractor 'cnn'; valid: omg, rgb"),
         ("rgb_branch", "vit", "unknown --rgb-branch 'vit'; valid: encoder, classifier, cnn"),
-        ("features", "disk", "unknown --features 'disk'; valid: table, live"),
+        ("features", "disk", "unknown --features 'disk'; valid: table, table-fp16, live"),
         ("vec_env", "ray", "unknown --vec-env 'ray'; valid: dummy, subproc, vector, auto"),
         ("backend", "gpu", "unknown --backend 'gpu'; valid: cache, live"),
         ("dtype", "fp16", "unknown --dtype 'fp16'; valid: auto, bf16, fp32"),

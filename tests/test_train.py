@@ -108,7 +108,10 @@ def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path)
 
 
 def test_resume_after_kill(tiny_dataset, tmp_path):
+    # Untrained frozen networks: the kill must land in the agent's training, not in a network
+    # trainer that another test may not have run yet (test_smoke's auto case trains those).
     args = _common(tiny_dataset, tmp_path, n=1200) + ["--save-freq", "100"]
+    args += ["--classifier", "none", "--encoder", "none"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "affnav_sb3.train", *args],
         stdout=subprocess.DEVNULL,
