@@ -74,22 +74,6 @@ def model_table_dtype(model) -> np.dtype:
     return table_dtype((getattr(model, "affnav", None) or {}).get("features", "table"))
 
 
-def table_dir(
-    dataset: str | os.PathLike[str],
-    network: str,
-    key: str,
-    image_size: int,
-    dtype: np.dtype = TABLE_DTYPES["table"],
-) -> Path:
-    """Where the table of one (dataset version, frozen network, frame size, dtype) is built.
-
-    :param network: the network's name in the extractor (``classifier``, ``encoder``, ...).
-    :param key: its ``network_key``.
-    :param dtype: its rows' dtype, a value of :data:`TABLE_DTYPES`.
-    """
-    return table_dirs(dataset, network, key, image_size, dtype)[0]
-
-
 def table_dirs(
     dataset: str | os.PathLike[str],
     network: str,
@@ -97,8 +81,14 @@ def table_dirs(
     image_size: int,
     dtype: np.dtype = TABLE_DTYPES["table"],
 ) -> tuple[Path, ...]:
-    """Where that table is read from, first to last: :func:`table_dir`, then the read-only
-    dataset folder's own copy (see :func:`~affnav_sb3.dataset.store.derived_roots`)."""
+    """Where the table of one (dataset version, frozen network, frame size, dtype) is read
+    from, first to last: where it is built, then the read-only dataset folder's own copy (see
+    :func:`~affnav_sb3.dataset.store.derived_roots`).
+
+    :param network: the network's name in the extractor (``classifier``, ``encoder``, ...).
+    :param key: its ``network_key``.
+    :param dtype: its rows' dtype, a value of :data:`TABLE_DTYPES`.
+    """
     root = Path(dataset).expanduser().resolve()
     manifest = sha256_file(root / "manifest.json")
     # float32 keeps the name it had before float16 tables existed, so those tables stay valid.
