@@ -361,9 +361,16 @@ def _n_seeds(m: str, rs: list[dict]) -> str:
     return f"{len(rs)} (deterministic)" if m in FLOOR_AGENTS else str(len(rs))
 
 
-def _paired_lines(pairs: list[tuple[str, list[dict], list[dict]]]) -> list[str]:
-    """A Markdown table of paired tests against BASELINE: for SR and SPL, both ALLs, the
-    per-episode p and the p clustered by scene and by floorplan, side by side."""
+def paired_lines(
+    pairs: list[tuple[str, list[dict], list[dict]]], header: str = "model − BASELINE"
+) -> list[str]:
+    """A Markdown table of paired tests, one ``(name, runs A, runs B)`` per pair: for SR and
+    SPL, both ALLs, A − B with the per-episode p and the p clustered by scene and by floorplan,
+    side by side, and the interval over seeds × scenes.
+
+    :param pairs: ``(row name, A's run records, B's run records)``, runs with ``test_sampled``.
+    :param header: the first column's heading (what A − B is).
+    """
     rows, units = [], {}
     for name, a, b in pairs:
         for average in ("macro", "episode"):
@@ -389,7 +396,7 @@ def _paired_lines(pairs: list[tuple[str, list[dict], list[dict]]]) -> list[str]:
         f"p ({u}, n={units[u].n})" if u in units else f"p ({u})" for u in ("scenes", "floorplans")
     ]
     lines = [
-        "| model − BASELINE | measure | A − B (points) | p (episodes) | "
+        f"| {header} | measure | A − B (points) | p (episodes) | "
         f"{' | '.join(head)} | 95% CI, seeds × scenes |",
         "|:--|:--|--:|--:|--:|--:|--:|",
         *rows,
@@ -485,7 +492,7 @@ def write_tables(
         lines.append("")
     pairs = [(m, runs(m), runs("BASELINE")) for m in paired if runs(m) and runs("BASELINE")]
     if pairs:
-        lines += ["## Paired tests against BASELINE", "", *_paired_lines(pairs)]
+        lines += ["## Paired tests against BASELINE", "", *paired_lines(pairs)]
     variants = [v for v in FIDELITY if runs(v)]
     if variants:
         lines += ["## Table F (fidelity: the choices the paper leaves open)", ""]
@@ -500,8 +507,8 @@ def write_tables(
             if runs(m):
                 lines.append(f"| {m} | {' | '.join(_stat_cells(runs(m)))} | {len(runs(m))} |")
         lines.append("")
-        vs = [(f"{v} vs {method_of(v)}", runs(v), runs(method_of(v))) for v in variants]
-        lines += _paired_lines([t for t in vs if t[2]])
+        vs = [(f"{v} − {method_of(v)}", runs(v), runs(method_of(v))) for v in variants]
+        lines += paired_lines([t for t in vs if t[2]], "variant − method")
     dets = sorted({d for (m, d) in by_detector or {} if m in DETECTION_READERS})
     if len(dets) > 1:
         lines += [f"## {DETECTOR_TABLE} (detections: how much of the gain is perception)", ""]
@@ -530,7 +537,7 @@ def write_tables(
             for d in dets
             if base and by_detector.get((m, d))
         ]
-        lines += _paired_lines(pairs)
+        lines += paired_lines(pairs)
     path = out / "tables.md"
     write_atomic(path, "\n".join(lines) + "\n")
     return path

@@ -4,6 +4,7 @@ inputs."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,3 +240,29 @@ def test_fig5_is_drawn_against_training_episodes_when_every_run_counts_them():
     assert fig5_axis({"A": [counted], "B": [older]}) == ("timesteps", "env steps")
     assert fig5_axis({"A": [counted, resumed_old]}) == ("timesteps", "env steps")
     assert fig5_axis({"RANDOM": [{"summary": {}}]}) == ("timesteps", "env steps")
+
+
+def test_paired_runs_script_tests_any_two_models(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "paired_runs", Path(__file__).parents[1] / "scripts" / "paired_runs.py"
+    )
+    paired_runs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(paired_runs)
+    (tmp_path / "runs").mkdir()
+    made = {
+        "INTEXP_s0": _run("INTEXP", 0, {0, 1, 6, 7}),
+        # Macro (100 + 100 + 100) / 5 − (100 + 50) / 5 = +30: the learned run is the one read;
+        # the gt run of the same model, a detector the tables do not use here, is left out.
+        "Ours_ALL_learned_s0": _run("Ours(ALL)", 0, {0, 1, 2, 3, 6, 7, 8, 9}, "learned"),
+        "Ours_ALL_s0": _run("Ours(ALL)", 0, set(), "gt"),
+    }
+    for name, run in made.items():
+        (tmp_path / "runs" / f"{name}.json").write_text(json.dumps(run))
+    paired_runs.main(["--runs", str(tmp_path), "--pairs", "Ours(ALL)-INTEXP"])
+    out = capsys.readouterr().out
+    assert "| Ours(ALL) − INTEXP (1 × 1 seeds) | SR, ALL (macro) | +30.0 |" in out
+    for bad, message in (("Ours(ALL)", "is not A-B"), ("BASELINE-INTEXP", "no runs of BASELINE")):
+        with pytest.raises(SystemExit, match=message):
+            paired_runs.main(["--runs", str(tmp_path), "--pairs", bad])

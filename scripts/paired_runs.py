@@ -1,0 +1,50 @@
+"""Paired tests between any two models of an experiments folder, with the tables' statistics
+(per-episode p, p clustered by scene and by floorplan, interval over seeds x scenes).
+
+    python scripts/paired_runs.py --runs results/quick-bench \
+        --pairs "Ours(ALL)-INTEXP" "Ours(ALL)-Ours(GRAPH)" "Ours(ALL)-Ours(AFFOR)"
+
+The experiments' tables test every model against BASELINE; this asks the other questions, such
+as whether Ours(ALL) is ahead of INTEXP. A pair is ``A-B``; a model's runs are those of
+``runs/*.json`` whose ``model`` is its name, with the detector the tables use (the first of
+``--detectors``, ``learned`` by default, for the models that read detections).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from affnav_sb3.experiments import ALL_MODELS, DETECTION_READERS, paired_lines
+
+
+def runs_of(folder: Path, model: str, detector: str) -> list[dict]:
+    """The run records of ``model`` in ``folder/runs``, seed order."""
+    want = detector if model in DETECTION_READERS else "gt"
+    runs = [json.loads(p.read_text()) for p in sorted((folder / "runs").glob("*.json"))]
+    found = [r for r in runs if r.get("model") == model and r.get("detector", "gt") == want]
+    return sorted(found, key=lambda r: r["seed"])
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, required=True, help="an experiments --out folder")
+    ap.add_argument("--pairs", nargs="+", required=True, help="A-B, e.g. Ours(ALL)-INTEXP")
+    ap.add_argument("--detectors", default="learned", help="of the models that read them")
+    args = ap.parse_args(argv)
+    pairs = []
+    for pair in args.pairs:
+        a, sep, b = pair.partition("-")
+        if not sep or a not in ALL_MODELS or b not in ALL_MODELS:
+            sys.exit(f"error: pair {pair!r} is not A-B of {', '.join(ALL_MODELS)}")
+        ra, rb = runs_of(args.runs, a, args.detectors), runs_of(args.runs, b, args.detectors)
+        if not ra or not rb:
+            sys.exit(f"error: no runs of {a if not ra else b} in {args.runs / 'runs'}")
+        pairs.append((f"{a} − {b} ({len(ra)} × {len(rb)} seeds)", ra, rb))
+    print("\n".join(paired_lines(pairs, "A − B")))
+
+
+if __name__ == "__main__":
+    main()
