@@ -556,16 +556,19 @@ def fig5_axis(results: dict[str, list[dict]]) -> tuple[str, str]:
 
 
 def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
-    """Fig. 5a (val SR vs training episodes, mean ± sd per method) and 5b (Ours per
-    manipulation); env steps where a run does not count episodes (:func:`fig5_axis`)."""
+    """Fig. 5a (val SR, mean ± sd per method) and 5b (Ours per manipulation) against training
+    episodes, the paper's axis (``fig5a.png``, ``fig5b.png``), and against env steps
+    (``fig5a_steps.png``, ``fig5b_steps.png``); env steps only where a run does not count
+    episodes (:func:`fig5_axis`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    axis, xlabel = fig5_axis(results)
+    first, _ = fig5_axis(results)
+    axes = [(first, "")] + ([("timesteps", "_steps")] if first == "episodes" else [])
 
-    def band(ax, rs, key, label):
+    def band(ax, rs, key, label, axis):
         curves = [r["curve"] for r in rs if key in r.get("curve", {})]
         if not curves:
             return
@@ -581,26 +584,51 @@ def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
             )
 
     paths = []
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for m, rs in results.items():
-        band(ax, rs, "success_rate", m)
-    ax.set(xlabel=xlabel, ylabel="val SR (%)", title="Fig. 5a: val success rate")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(out / "fig5a.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for man in MANIPULATIONS:
-        band(ax, results.get("Ours(ALL)", []), f"sr_{man.lower()}", man)
-    ax.set(xlabel=xlabel, ylabel="val SR (%)", title="Fig. 5b: Ours(ALL) per manipulation")
-    if ax.lines:  # no Ours(ALL) run among the results: an empty figure, no legend
+    for axis, suffix in axes:
+        xlabel = "training episodes" if axis == "episodes" else "env steps"
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for m, rs in results.items():
+            band(ax, rs, "success_rate", m, axis)
+        ax.set(xlabel=xlabel, ylabel="val SR (%)", title="Fig. 5a: val success rate")
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(out / "fig5b.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+        fig.tight_layout()
+        paths.append(out / f"fig5a{suffix}.png")
+        fig.savefig(paths[-1], dpi=120)
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for man in MANIPULATIONS:
+            band(ax, results.get("Ours(ALL)", []), f"sr_{man.lower()}", man, axis)
+        ax.set(xlabel=xlabel, ylabel="val SR (%)", title="Fig. 5b: Ours(ALL) per manipulation")
+        if ax.lines:  # no Ours(ALL) run among the results: an empty figure, no legend
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(out / f"fig5b{suffix}.png")
+        fig.savefig(paths[-1], dpi=120)
+        plt.close(fig)
     return paths
+
+
+def write_outcomes(out: Path, results: dict[str, list[dict]]) -> Path | None:
+    """``outcomes.png``: how each model's test episodes end, per manipulation (success, Done
+    elsewhere, the step limit; :func:`affnav_sb3.failures.plot_outcomes`), pooled over seeds.
+
+    :return: the figure, or None when no run recorded how its episodes ended (runs made before
+        the env reported it).
+    """
+    from affnav_sb3.failures import plot_outcomes
+    from affnav_sb3.metrics import END_FIELDS
+
+    by_model = {
+        m: [
+            rec
+            for r in rs
+            for rec in r.get("test_sampled", [])
+            if all(k in rec for k in END_FIELDS)
+        ]
+        for m, rs in results.items()
+    }
+    by_model = {m: recs for m, recs in by_model.items() if recs}
+    return plot_outcomes(by_model, out / "outcomes.png") if by_model else None
 
 
 def fig6_episode(dataset: Path) -> int | None:
@@ -971,7 +999,6 @@ def main(argv: list[str] | None = None) -> None:
         table = write_tables(args.out, args.tables, results, cmd, by_detector)
         print(table.read_text())
         if not args.no_figures:
-            write_fig5(args.out, results)
             zips = {
                 m: None
                 if extractor_of(m) is None
@@ -981,8 +1008,11 @@ def main(argv: list[str] | None = None) -> None:
                 / "a2c/AffNav-AffordanceNav-v0_1/best_model.zip"
                 for m in models
             }
-            write_fig6(args.out, dataset, zips)
-            print(f"wrote {table}, fig5a.png, fig5b.png and fig6.png in {args.out}")
+            figures = [p.name for p in write_fig5(args.out, results)]
+            figures.append(write_fig6(args.out, dataset, zips).name)
+            outcomes = write_outcomes(args.out, results)
+            figures += [outcomes.name] if outcomes else []
+            print(f"wrote {table}, {', '.join(figures)} in {args.out}")
     except (UsageError, ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {str(e).splitlines()[0]}")
 

@@ -19,7 +19,8 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     argv += ["--detectors", "gt", "learned"]
     argv += ["--tables", "1", "2", "3", "--models", "RANDOM", "BASELINE", "Ours(ALL)"]
     main(argv)
-    for name in ("tables.md", "fig5a.png", "fig5b.png", "fig6.png"):
+    figures = ("fig5a.png", "fig5b.png", "fig5a_steps.png", "fig5b_steps.png", "fig6.png")
+    for name in ("tables.md", *figures, "outcomes.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     tables = (out / "tables.md").read_text()
     for head in ("## Table 1", "## Table 2", "## Table 3", "## Paired tests against BASELINE"):
@@ -240,6 +241,23 @@ def test_fig5_is_drawn_against_training_episodes_when_every_run_counts_them():
     assert fig5_axis({"A": [counted], "B": [older]}) == ("timesteps", "env steps")
     assert fig5_axis({"A": [counted, resumed_old]}) == ("timesteps", "env steps")
     assert fig5_axis({"RANDOM": [{"summary": {}}]}) == ("timesteps", "env steps")
+
+
+def test_fig5_on_both_axes_and_the_outcomes_figure_from_hand_made_runs(tmp_path):
+    from affnav_sb3.experiments import write_fig5, write_outcomes
+
+    curve = {"timesteps": [100, 200], "episodes": [7, 15], "success_rate": [0.1, 0.3]}
+    ended = {"manipulation": "Heat", "success": False, "stopped_by": "done"}
+    ended |= {"position": 3, "distance_left": 2}
+    runs = {"A": [{"curve": curve, "test_sampled": [ended]}], "RANDOM": [{"summary": {}}]}
+    names = [p.name for p in write_fig5(tmp_path, runs)]
+    assert names == ["fig5a.png", "fig5b.png", "fig5a_steps.png", "fig5b_steps.png"]
+    older = {"A": [{"curve": {k: v for k, v in curve.items() if k != "episodes"}}]}
+    assert [p.name for p in write_fig5(tmp_path, older)] == ["fig5a.png", "fig5b.png"]
+    assert write_outcomes(tmp_path, runs) == tmp_path / "outcomes.png"
+    assert (tmp_path / "outcomes.png").stat().st_size > 0
+    unended = {"A": [{"test_sampled": [{"manipulation": "Heat", "success": True}]}]}
+    assert write_outcomes(tmp_path / "y", unended) is None
 
 
 def test_paired_runs_script_tests_any_two_models(tmp_path, capsys):
