@@ -66,8 +66,16 @@ SWITCHES = {
 ALGO_CLASSES = {"a2c": "A2C", "ppo": "PPO", "recurrent_ppo": "RecurrentPPO"}
 
 
-@pytest.mark.parametrize("algo", list(ALGO_CLASSES))
-@pytest.mark.parametrize("extractor", list(SWITCHES))
+@pytest.mark.parametrize(
+    "extractor, algo",
+    [
+        # The one case that trains the default frozen networks: minutes, more on a busy machine
+        # (it passed the 600 s default quiet and exceeded it at load 4.5).
+        pytest.param(e, a, marks=pytest.mark.timeout(1800)) if (a, e) == ("a2c", "omg") else (e, a)
+        for e in SWITCHES
+        for a in ALGO_CLASSES
+    ],
+)
 def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path):
     from affnav_sb3.evaluate import evaluate
     from affnav_sb3.extractors import OMGExtractor
