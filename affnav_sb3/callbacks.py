@@ -32,15 +32,22 @@ log = logging.getLogger(__name__)
 
 
 #: The flatness rule's minimum number of evaluations: a curve is never called flat before it.
-FLAT_MIN_EVALS = 10
+#: At 20, each quarter that the rule compares holds 5 evaluations (1000 val episodes at 200).
+FLAT_MIN_EVALS = 20
+#: The rule's identity, part of a run's config hash: a run stopped by another rule is redone.
+FLAT_RULE = f"mean of the last quarter vs the quarter before, >= {FLAT_MIN_EVALS} evaluations"
 
 
 def is_flat(success_rates: Sequence[float], points: float, min_evals: int = FLAT_MIN_EVALS) -> bool:
     """Whether a val SR curve has flattened: it has at least ``min_evals`` evaluations, and the
-    best SR of its last quarter exceeds the best before it by less than ``points`` SR points.
+    mean SR of its last quarter exceeds the mean of the quarter before it by less than
+    ``points`` SR points.
 
-    A curve still rising by a point per quarter of its length is not flat, whatever its length;
-    one that peaked early and fell is flat.
+    Means, not maxima: one val evaluation of 200 episodes has a standard error of about 3.4
+    points, so the best of a noisy curve is biased upwards, and a rule on maxima stops a curve
+    that still rises as soon as an early evaluation was lucky (a BASELINE run on ``bench`` rose
+    from 11% to 41% in 1M steps and was stopped there, its last two evaluations 3.5 points
+    under that one lucky 41%). A curve that peaked early and fell is flat.
 
     :param success_rates: the val SR (0-1) at each evaluation, in order.
     :param points: the tolerance, in SR points (1.0 = one point); 0: never flat.
@@ -49,7 +56,7 @@ def is_flat(success_rates: Sequence[float], points: float, min_evals: int = FLAT
     if points <= 0 or len(sr) < max(min_evals, 2):
         return False
     q = max(len(sr) // 4, 1)
-    return bool(100 * (sr[-q:].max() - sr[:-q].max()) < points)
+    return bool(100 * (sr[-q:].mean() - sr[-2 * q : -q].mean()) < points)
 
 
 class AffNavEvalCallback(BaseCallback):

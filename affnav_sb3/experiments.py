@@ -169,8 +169,9 @@ PROTOCOLS = {
     "quick": Protocol("bench", 3, 300_000, 50_000, 200, None),
     # 3 seeds on the full dataset (40 test scenes).
     "paper": Protocol("full", 3, 1_000_000, 100_000, 200, None),
-    # Issue 21: every run until its val curve is flat (the last quarter of at least 10
-    # evaluations raised the best val SR by less than 1 point), capped at 5M env steps.
+    # Issue 21: every run until its val curve is flat (over at least 20 evaluations, the mean
+    # val SR of the last quarter is less than 1 point above the quarter's before), capped at 5M
+    # env steps.
     "converged": Protocol("bench", 3, 5_000_000, 100_000, 200, None, stop_when_flat=1.0),
 }
 
@@ -208,6 +209,10 @@ def config_hash(model: str, seed: int, proto: Protocol, dataset: Path, detector:
     }
     if detector != "gt":  # runs made before the detector axis read the ground truth
         key["detector"] = detector
+    if proto.stop_when_flat:
+        from affnav_sb3.callbacks import FLAT_RULE
+
+        key["flat_rule"] = FLAT_RULE
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -616,7 +621,6 @@ def write_outcomes(out: Path, results: dict[str, list[dict]]) -> Path | None:
         the env reported it).
     """
     from affnav_sb3.failures import plot_outcomes
-    from affnav_sb3.metrics import END_FIELDS
 
     by_model = {
         m: [

@@ -27,17 +27,26 @@ TINY += ["--save-freq", "-1", "--num-threads", "1", "--no-progress", "-params", 
 
 
 # ------------------------------------------------------------------------- the flatness rule
+# The first 10 evaluations of a BASELINE run on bench (val SR, 200 episodes each), which the
+# old rule on maxima stopped at 1M steps: its last two were under the lucky 0.41 at 800k.
+BASELINE_BENCH = [0.11, 0.165, 0.31, 0.34, 0.34, 0.33, 0.33, 0.41, 0.365, 0.375]
+RISING_WITH_A_SPIKE = list(np.linspace(0.2, 0.4, 20) + 0.15 * (np.arange(20) == 10))
+
+
 @pytest.mark.parametrize(
     "curve, points, flat",
     [
         (np.linspace(0.1, 0.5, 20), 1.0, False),  # rising 2 points per eval: not flat
         ([0.1, 0.3, *([0.40] * 18)], 1.0, True),  # plateau: flat
-        ([0.1, 0.3, *([0.40] * 14), 0.405, 0.40, 0.40, 0.40], 1.0, True),  # +0.5 point: flat
-        ([0.1, 0.3, *([0.40] * 14), 0.415, 0.40, 0.40, 0.40], 1.0, False),  # +1.5: not flat
-        ([0.1, 0.3, *([0.40] * 14), 0.415, 0.40, 0.40, 0.40], 2.0, True),  # ... within 2
+        ([0.1, 0.3, *([0.40] * 13), *([0.408] * 5)], 1.0, True),  # +0.8 point: flat
+        ([0.1, 0.3, *([0.40] * 13), *([0.412] * 5)], 1.0, False),  # +1.2: not flat
+        ([0.1, 0.3, *([0.40] * 13), *([0.412] * 5)], 2.0, True),  # ... within 2
         ([0.1, 0.5, *([0.30] * 18)], 1.0, True),  # peaked early, then fell: flat
-        ([0.40] * 9, 1.0, False),  # fewer than 10 evaluations: never flat
+        ([0.40] * 19, 1.0, False),  # fewer than 20 evaluations: never flat
         ([0.40] * 20, 0.0, False),  # 0 turns the rule off
+        (BASELINE_BENCH, 1.0, False),  # 10 evaluations: too few
+        (BASELINE_BENCH + [0.375] * 10, 1.0, True),  # then a plateau: flat
+        (RISING_WITH_A_SPIKE, 1.0, False),  # one lucky evaluation does not stop a rising curve
     ],
 )
 def test_flatness_rule_on_hand_made_curves(curve, points, flat) -> None:
@@ -195,10 +204,10 @@ def test_a_config_from_before_the_options_still_resumes(tiny_dataset, tmp_path) 
 
 
 def test_a_flat_run_stops_before_its_budget(tiny_dataset, tmp_path) -> None:
-    # 100 points of tolerance: flat as soon as there are 10 evaluations (320 steps of 640).
+    # 100 points of tolerance: flat as soon as there are 20 evaluations (640 steps of 1280).
     argv = ["--dataset", str(tiny_dataset), "-f", str(tmp_path), *UNTRAINED, *TINY]
-    argv[argv.index("64")] = "640"
+    argv[argv.index("64")] = "1280"
     result = train(build_parser().parse_args([*argv, "--stop-when-flat", "100"]))
-    assert result["stopped_flat"] and result["timesteps"] == 320
+    assert result["stopped_flat"] and result["timesteps"] == 640
     evals = np.load(Path(result["run"]) / "evaluations.npz")
-    assert len(evals["timesteps"]) == 10
+    assert len(evals["timesteps"]) == 20
