@@ -212,8 +212,8 @@ def _add_eval_flags(ap: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="POINTS",
-        help="stop once the val SR curve is flat: the last quarter of the evaluations (at "
-        "least 10 of them) raised the best by less than POINTS; 0: train all -n steps",
+        help="stop once the val SR curve is flat: over at least 20 evaluations, the mean of "
+        "the last quarter is less than POINTS above the quarter's before; 0: train all -n steps",
     )
 
 
