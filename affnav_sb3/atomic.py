@@ -92,7 +92,7 @@ def write_atomic(path: str | os.PathLike[str], text: str) -> None:
 
 
 @contextmanager
-def build_lock(path: str | os.PathLike[str]) -> Iterator[None]:
+def build_lock(path: str | os.PathLike[str], wait: bool = True) -> Iterator[bool]:
     """Hold an exclusive lock on the file ``path`` (created), and remove the file on release, so
     that finished builds leave no lock files behind.
 
@@ -100,16 +100,22 @@ def build_lock(path: str | os.PathLike[str]) -> Iterator[None]:
     on the new one, so two holders never overlap. The lock is released when its process dies.
 
     :param path: the lock file, such as ``features/.../FloorPlan1_0.lock``.
+    :param wait: wait for another holder; with False, yield False at once while one holds it.
+    :return: (yields) whether the lock is held: always True when ``wait``.
     """
     path = Path(path)
     while True:
         f = open(path, "a")  # noqa: SIM115 (held for the block)
         try:
-            fcntl.flock(f, fcntl.LOCK_EX)
+            fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
             try:
                 same = os.stat(path).st_ino == os.fstat(f.fileno()).st_ino
             except FileNotFoundError:
                 same = False
+        except BlockingIOError:
+            f.close()
+            yield False
+            return
         except BaseException:
             f.close()
             raise
@@ -117,7 +123,7 @@ def build_lock(path: str | os.PathLike[str]) -> Iterator[None]:
             break
         f.close()
     try:
-        yield
+        yield True
     finally:
         try:
             path.unlink(missing_ok=True)  # while still held: a waiter then sees another inode

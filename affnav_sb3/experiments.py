@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from affnav_sb3.atomic import build_lock
 from affnav_sb3.dataset.store import write_atomic
 from affnav_sb3.metrics import END_FIELDS, FLIPS, MANIPULATIONS, TABLE1_GROUPS, compare, summarize
 from affnav_sb3.models import UsageError
@@ -257,10 +258,33 @@ def run_one(
 ) -> Path:
     """Train (or resume), select on val, evaluate on test; write ``runs/<name>.json``.
 
+    A run is locked while it trains, so that processes started on the same ``out`` share the
+    jobs instead of training one twice.
+
     :param detector: a key of :data:`DETECTORS`, the env's detections.
-    :return: the JSON file (existing and skipped when its config hash matches).
+    :return: the JSON file (existing and skipped when its config hash matches), or None while
+        another process holds the run.
     """
     name = run_name(model, seed, detector)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    with build_lock(out / "runs" / f".{name}.lock", wait=False) as held:
+        if not held:
+            log.warning("%s: another process is running it; left to that one", name)
+            return None
+        return _run_locked(name, model, seed, proto, dataset, out, progress, threads, detector)
+
+
+def _run_locked(
+    name: str,
+    model: str,
+    seed: int,
+    proto: Protocol,
+    dataset: Path,
+    out: Path,
+    progress: bool,
+    threads: int,
+    detector: str,
+) -> Path:
     path = out / "runs" / f"{name}.json"
     chash = config_hash(model, seed, proto, dataset, detector)
     if path.is_file() and json.loads(path.read_text()).get("config_hash") == chash:
@@ -966,6 +990,10 @@ def main(argv: list[str] | None = None) -> None:
                 paths.append(
                     run_one(m, s, proto, dataset, args.out, args.progress, args.num_threads, d)
                 )
+        held = [j for j, p in zip(jobs, paths, strict=True) if p is None]
+        if held:
+            log.warning("%d runs left to the processes that hold them", len(held))
+        jobs, paths = [j for j in jobs if j not in held], [p for p in paths if p is not None]
         by_detector: dict[tuple[str, str], list[dict]] = {}
         for (m, s, d), p in zip(jobs, paths, strict=True):
             run = json.loads(Path(p).read_text())

@@ -40,6 +40,8 @@ def flops_per_step(dataset: Path, ablation: str, batch: int = 64) -> tuple[float
     model = A2C(AffNavPolicy, env, n_steps=1, policy_kwargs=kwargs, device="cpu")
     attach(model.policy.features_extractor, dataset, 64, progress=False)
     obs, _ = model.policy.obs_to_tensor(env.reset())
+    with th.no_grad():  # builds the scenes' lazy tables, which a run pays once, not per step
+        model.policy(obs)
     with th.no_grad(), FlopCounterMode(display=False) as fwd:
         model.policy(obs)
     actions = th.zeros(batch, dtype=th.int64)
@@ -76,7 +78,7 @@ def main() -> None:
         for name, dt in (("fp32", th.float32), ("bf16", th.bfloat16))
     }
     for name, g in peaks.items():
-        print(f"peak {name} matmul {args.size}^3, {args.threads} threads: {g:,.0f} GFLOP/s")
+        print(f"peak {name} matmul {args.size}^3, {args.threads} threads: {g:,.1f} GFLOP/s")
     for label, ablation in (("OMG (Ours(ALL))", "all"), ("BASELINE", "rgb")):
         fwd, upd = flops_per_step(dataset, ablation)
         total = fwd + upd

@@ -193,6 +193,41 @@ def test_a_damaged_run_is_set_aside_and_rerun_and_never_blocks_report(
         assert json.loads(run.read_text())["test_sampled"] == json.loads(good)["test_sampled"]
 
 
+HOLDER = """
+import sys, time
+from affnav_sb3.atomic import build_lock
+with build_lock(sys.argv[1]):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_run_held_by_another_process_is_left_to_it(tiny_dataset, tmp_path, caplog):
+    import subprocess
+    import sys
+
+    out = tmp_path / "exp"
+    argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)]
+    argv += ["--tables", "1", "--no-figures", "--seeds", "2", "--models", "RANDOM"]
+    (out / "runs").mkdir(parents=True)
+    lock = out / "runs" / ".RANDOM_s1.lock"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(lock)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        main(argv)
+        assert (out / "runs" / "RANDOM_s0.json").is_file()
+        assert not (out / "runs" / "RANDOM_s1.json").exists()
+        assert "RANDOM_s1: another process is running it; left to that one" in caplog.text
+    finally:
+        holder.kill()
+        holder.wait()
+    main(argv)  # the holder died: its lock is free, and the run is made
+    assert (out / "runs" / "RANDOM_s1.json").is_file()
+    assert not lock.exists()
+
+
 def test_ray_local_runs_each_job_as_a_task(tiny_dataset, tmp_path, monkeypatch):
     """The ``--ray local`` path with a stand-in for Ray (not installed here): each (model, seed)
     goes to ``task.remote`` with the arguments of a serial run, on a local Ray of ``--workers``
