@@ -17,10 +17,14 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import json
 import logging
 import subprocess
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
+
+import yaml
 
 import affnav_sb3
 from affnav_sb3.collect import default_dataset
@@ -35,6 +39,8 @@ from affnav_sb3.spec import EXTRACTORS, RunSpec
 
 log = logging.getLogger(__name__)
 
+#: Per-preset training flags of the networks that ``auto`` trains (data, with its reasons).
+BUDGETS = "frozen_budgets.yml"
 #: Checkpoints that ``auto`` trains once per dataset.
 FROZEN_FILES = {
     "classifier": "manipulation_classifier.pt",
@@ -131,17 +137,26 @@ def preflight(spec: RunSpec) -> None:
 
 
 # -------------------------------------------------------------------------- frozen networks
+def auto_budget(which: str, dataset: Path) -> list[str]:
+    """The trainer flags that ``auto`` gives the ``which`` network of ``dataset``'s preset
+    (``configs/frozen_budgets.yml``; none: the trainer's defaults)."""
+    preset = json.loads((Path(dataset) / "manifest.json").read_text()).get("preset")
+    budgets = yaml.safe_load(resources.files("affnav_sb3.configs").joinpath(BUDGETS).read_text())
+    return [str(flag) for flag in budgets.get(preset, {}).get(which, [])]
+
+
 def _train_network(which: str, dataset: Path, path: Path, progress: bool) -> None:
     from affnav_sb3.perception import train_encoder, train_landscape, train_manipulation
 
-    log.info("training the %s once for %s -> %s", which, dataset, path)
+    budget = auto_budget(which, dataset)
+    log.info("training the %s once for %s -> %s %s", which, dataset, path, " ".join(budget))
     if which == "landscape":
         flags = [] if progress else ["--quiet"]
-        train_landscape.main(["--dataset", str(dataset), "--out", str(path), *flags])
+        train_landscape.main(["--dataset", str(dataset), "--out", str(path), *budget, *flags])
     else:
         cli = train_manipulation if which == "classifier" else train_encoder
         flags = [] if progress else ["--no-progress"]
-        cli.main(["--dataset", str(dataset), "--out", str(path), *flags])
+        cli.main(["--dataset", str(dataset), "--out", str(path), *budget, *flags])
 
 
 def resolve_frozen(which: str, choice: str, dataset: Path, progress: bool = True) -> str | None:

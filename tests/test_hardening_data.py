@@ -521,11 +521,18 @@ def test_a_trainer_without_a_terminal_logs_each_epoch(tiny_dataset: Path, tmp_pa
         + args
     )
     assert proc.returncode == 0, proc.stderr
-    epochs = [line for line in proc.stderr.splitlines() if "left" in line]
-    assert [line.split(" done")[0] for line in epochs] == [
-        "manipulation classifier: epoch 1/2",
-        "manipulation classifier: epoch 2/2",
-    ], proc.stderr
+    lines = [line.split(" done")[0] for line in proc.stderr.splitlines() if "left" in line]
+    from affnav_sb3.dataset.folder import Dataset
+
+    splits = [r["split"] for r in Dataset.load(root).scenes.values()]
+    # One line per scene whose frames it reads (the first trainer renders them), then epochs.
+    frames = [
+        f"{split} frames (rendered on first use): scene {k}/{splits.count(split)}"
+        for split in ("train", "val")
+        for k in range(1, splits.count(split) + 1)
+    ]
+    epochs = ["manipulation classifier: epoch 1/2", "manipulation classifier: epoch 2/2"]
+    assert lines == frames + epochs, proc.stderr
     assert out.is_file()
 
 

@@ -4,6 +4,7 @@ on ``--resume``, each refused in one line that names the file or the flag."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -341,3 +342,21 @@ def test_a_models_detector_is_found_by_its_sha256_in_a_moved_dataset(tmp_path: P
     (new / "detector.pt").unlink()
     with pytest.raises(UsageError, match=f"the model's detector \\(SHA-256 {sha[:12]}.* is not in"):
         relocate_detector(recorded, new, sha)
+
+
+@pytest.mark.parametrize(
+    "preset, which, flags",
+    [
+        ("tiny", "classifier", ["--epochs", "1", "--train-frames", "960", "--val-frames", "240"]),
+        ("tiny", "encoder", ["--epochs", "1", "--train-frames", "960", "--val-frames", "240"]),
+        ("tiny", "landscape", ["--epochs", "1", "--frames", "480", "--val-frames", "120"]),
+        # Every other preset trains on the trainers' defaults, as its committed networks were.
+        *((p, w, []) for p in ("small", "bench", "full") for w in ("classifier", "encoder")),
+        ("bench", "landscape", []),
+    ],
+)
+def test_auto_budget_is_the_presets_entry(preset, which, flags, tmp_path: Path) -> None:
+    from affnav_sb3.resolve import auto_budget
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"preset": preset}))
+    assert auto_budget(which, tmp_path) == flags

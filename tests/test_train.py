@@ -111,6 +111,12 @@ def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path)
         assert (ext.use_graph, ext.use_affordance) == SWITCHES[extractor]
         assert model.affnav["algo"] == algo and model.affnav["extractor"] == extractor
     assert model.num_timesteps >= 256
+    if auto:  # trained on tiny's budget (configs/frozen_budgets.yml), not the defaults
+        from affnav_sb3.perception.manipulation import load_checkpoint
+
+        for name in ("manipulation_classifier.pt", "visual_encoder.pt"):
+            metrics = load_checkpoint(tiny_dataset / name)["metrics"]
+            assert (metrics["epochs"], metrics["n_train"]) == (1, 960), name
     res = evaluate(str(run / "best_model.zip"), "val", tiny_dataset, episodes=2)
     assert len(res["records"]) == 2
 

@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from affnav_sb3.planning import MANIPULATIONS
+from affnav_sb3.progress_log import ProgressLog
 
+log = logging.getLogger(__name__)
 LABEL_RADIUS = 0.5  # metres: two grid steps around a target place
 FRAME_SIZE = 64
 MIN_OBJECT_PIXELS = 4  # an object type is "in view" with at least this many pixels at 64 px
@@ -59,6 +61,8 @@ def frames_and_labels(
     per_state = len(ROTATIONS) * len(HORIZONS)
     xs, ys = [], []
     quota = max(limit // max(len(scenes), 1), 1)
+    # A dataset's first trainer renders the frame cache here, minutes per split: say so.
+    stages = ProgressLog(f"{split} frames (rendered on first use)", len(scenes), log, "scene")
     for rec in scenes:
         grid = grid_for(rec["floorplan"])
         states = np.sort(rng.choice(grid.n_states, size=min(quota, grid.n_states), replace=False))
@@ -68,6 +72,7 @@ def frames_and_labels(
             ys.append(place_labels(rec)[states // per_state])
         else:
             ys.append(labeller(rec, states, np.asarray(inst[states])))
+        stages.step(rec["scene"])
     return np.concatenate(xs), np.concatenate(ys)
 
 
