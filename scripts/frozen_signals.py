@@ -37,6 +37,7 @@ from affnav_sb3.dataset.landscape_labels import INTERACTIONS, load_scene_frames
 from affnav_sb3.perception.landscape import load_landscape, predict_landscape
 from affnav_sb3.perception.manipulation import load_classifier, predict_scores
 from affnav_sb3.planning.problem import MANIPULATIONS
+from affnav_sb3.world.grid import level_states
 from affnav_sb3.world.scene import HORIZONS, ROTATIONS
 
 
@@ -68,13 +69,7 @@ def scene_scores(
     :return: ``(scores by name, labels by manipulation)`` (a manipulation the scene does not
         afford has no labels).
     """
-    per = len(ROTATIONS) * len(HORIZONS)
-    n_pos = len(scene["positions"])
-    states = (
-        np.arange(n_pos)[:, None] * per
-        + np.arange(len(ROTATIONS))[None, :] * len(HORIZONS)
-        + HORIZONS.index(0)
-    ).ravel()
+    states = level_states(np.arange(len(scene["positions"])))
     rgb, _ = load_scene_frames(dataset, name)
     frames = np.ascontiguousarray(rgb[states])
     with th.no_grad():
@@ -91,7 +86,7 @@ def scene_scores(
             for t in scene["targets"][a]
         }
         if places:
-            labels[m] = np.isin(states // per, sorted(places))
+            labels[m] = np.isin(states // (len(ROTATIONS) * len(HORIZONS)), sorted(places))
             scores[f"classifier/{m}"] = p[:, i]
     return scores, labels
 

@@ -144,6 +144,17 @@ def test_grid_is_connected_and_outside_furniture(grid_scene):
         ), (x, z)
 
 
+def test_level_states_are_every_rotation_of_each_position_at_horizon_0(grid_scene):
+    from affnav_sb3.world.grid import level_states
+    from affnav_sb3.world.scene import ROTATIONS
+
+    _, g = grid_scene
+    positions = [0, 7, g.n_positions - 1]
+    states = level_states(np.array(positions))
+    assert [g.decode(int(s)) for s in states] == [(p, r, 0) for p in positions for r in ROTATIONS]
+    assert list(states) == [g.state_id(p, r, 0) for p in positions for r in ROTATIONS]
+
+
 def test_move_ahead_into_obstacle_stays_and_bfs_is_shortest(grid_scene):
     _, g = grid_scene
     blocked = [(s, a) for s in range(g.n_states) for a in [0] if g.transitions[s, 0] == s]

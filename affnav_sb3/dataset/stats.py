@@ -32,7 +32,7 @@ from affnav_sb3.dataset import store
 from affnav_sb3.dataset.episodes import grid_for, has_start
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.planning.problem import MANIPULATIONS
-from affnav_sb3.world.grid import NavGrid
+from affnav_sb3.world.grid import NavGrid, level_states
 from affnav_sb3.world.scene import HORIZONS, ROTATIONS
 
 SPLITS = ("train", "val", "test")
@@ -73,10 +73,7 @@ class Row:
 
 
 def _start_states(grid: NavGrid, targets: list[int]) -> np.ndarray:
-    free = np.setdiff1d(np.arange(grid.n_positions), targets)
-    h0 = HORIZONS.index(0)
-    per = len(ROTATIONS) * len(HORIZONS)
-    return (free[:, None] * per + np.arange(len(ROTATIONS))[None, :] * len(HORIZONS) + h0).ravel()
+    return level_states(np.setdiff1d(np.arange(grid.n_positions), targets))
 
 
 def scene_rows(data: Dataset, name: str) -> list[Row]:

@@ -27,6 +27,17 @@ def _circle_hits_rect(x: float, y: float, r: float, rect) -> bool:
     return dx * dx + dy * dy < r * r
 
 
+def level_states(positions: np.ndarray) -> np.ndarray:
+    """The state ids of ``positions`` (indices) at every rotation with the camera level
+    (horizon 0), position-major: the views that episodes start from and frames are cached for.
+
+    :param positions: position indices of one grid.
+    """
+    pos = np.asarray(positions, dtype=np.int64)
+    rotations = np.arange(len(ROTATIONS))
+    return ((pos[:, None] * len(ROTATIONS) + rotations) * len(HORIZONS) + HORIZONS.index(0)).ravel()
+
+
 class NavGrid:
     """Reachable positions and the deterministic state graph of one floorplan.
 
