@@ -536,6 +536,30 @@ def test_a_trainer_without_a_terminal_logs_each_epoch(tiny_dataset: Path, tmp_pa
     assert out.is_file()
 
 
+def test_the_detector_trainer_without_a_terminal_logs_each_scene_and_epoch(
+    tiny_dataset: Path, tmp_path: Path
+) -> None:
+    from affnav_sb3.dataset.folder import Dataset
+
+    root = _linked_copy(tiny_dataset, tmp_path / "d")
+    out = tmp_path / "det.pt"
+    args = ["--train-frames", "16", "--val-frames", "16", "--epochs", "1", "--backbone", "none"]
+    args += ["--no-precompute", "--no-progress", "--num-threads", "1"]
+    proc = _run(
+        ["-m", "affnav_sb3.perception.train_detector", "--dataset", str(root), "--out", str(out)]
+        + args
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = [line.split(" done")[0] for line in proc.stderr.splitlines() if "left" in line]
+    splits = [r["split"] for r in Dataset.load(root).scenes.values()]
+    scenes = [
+        f"detector {split} frames and boxes: scene {k}/{splits.count(split)}"
+        for split in ("train", "val")
+        for k in range(1, splits.count(split) + 1)
+    ]
+    assert lines == [*scenes, "detector: epoch 1/1"], proc.stderr
+
+
 # ---------------------------------------------------------------- 18: the reuse example
 @pytest.fixture(scope="module")
 def example():

@@ -81,6 +81,8 @@ class DetectionSet:
         frames, rows, kinds, boxes, owner = [], [], [], [], []
         quota = [n // len(recs) + (k < n % len(recs)) for k in range(len(recs))]
         base = 0
+        # Minutes on a fresh dataset (the frame cache is rendered on first use): say so.
+        stages = ProgressLog(f"detector {split} frames and boxes", len(recs), log, "scene")
         for rec, q in zip(recs, quota):
             n_states = grid_for(rec["floorplan"]).n_states
             states = np.sort(rng.choice(n_states, size=min(q, n_states), replace=False))
@@ -94,6 +96,7 @@ class DetectionSet:
                 boxes.append(box)
                 owner.append(np.full(len(kind), base + k))
             base += len(states)
+            stages.step(rec["scene"])
         self.tools = list(data.tools)
         self.frames = th.from_numpy(np.concatenate(frames))
         self.gt_rows = np.concatenate(rows)
