@@ -1,0 +1,115 @@
+"""Where a model stops when it fails: at a target place of another manipulation, or of none.
+
+    python scripts/stop_confusion.py --runs results/converged --dataset ~/.cache/affnav_sb3/bench \
+        --models BASELINE "Ours(ALL)" --out results/converged/stop_confusion.json
+
+For every failed test episode that ended with Done, the position where the agent stopped is
+looked up among the target places of each manipulation in the same scene. Each row is an asked
+manipulation; each cell is the share of those failures that stopped at a target place of the
+column's manipulation (a stop can count under several columns: places overlap), pooled over
+the seeds' run files. ``chance`` is the share of the scenes' positions that are a target place
+of the column's manipulation, averaged over the same episodes: a model that stopped anywhere
+would score it.
+
+The question it answers: does a model that fails on Cool go to Heat places (so it cannot tell
+the two instructions apart), or somewhere unrelated?
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from affnav_sb3.dataset.folder import Dataset
+from affnav_sb3.experiments import DETECTION_READERS, run_name
+from affnav_sb3.planning.problem import MANIPULATIONS
+
+
+def places_by_manipulation(scene: dict) -> dict[str, set[int]]:
+    """The target places (position indices) of each manipulation that ``scene`` affords."""
+    out: dict[str, set[int]] = {m: set() for m in MANIPULATIONS}
+    for phrase, places in scene["targets"].items():
+        out[scene["affordance_pairs"][phrase][0]].update(places)
+    return out
+
+
+def confusion(records: list[dict], data: Dataset) -> dict[str, dict]:
+    """Per asked manipulation: failures that chose Done, the share at each manipulation's
+    places, and the chance share.
+
+    :param records: test episode records of run files (``test_sampled``).
+    :param data: the dataset the runs were evaluated on.
+    """
+    places = {name: places_by_manipulation(s) for name, s in data.scenes.items()}
+    table: dict[str, dict] = {}
+    for asked in MANIPULATIONS:
+        stops = [
+            r
+            for r in records
+            if r["manipulation"] == asked and not r["success"] and r["stopped_by"] == "done"
+        ]
+        at = {m: [r["position"] in places[r["scene"]][m] for r in stops] for m in MANIPULATIONS}
+        chance = {
+            m: [
+                len(places[r["scene"]][m]) / len(data.scenes[r["scene"]]["positions"])
+                for r in stops
+            ]
+            for m in MANIPULATIONS
+        }
+        table[asked] = {
+            "failed_with_done": len(stops),
+            "failed": sum(r["manipulation"] == asked and not r["success"] for r in records),
+            "at": {m: float(np.mean(v)) if v else None for m, v in at.items()},
+            "chance": {m: float(np.mean(v)) if v else None for m, v in chance.items()},
+        }
+    return table
+
+
+def markdown(model: str, table: dict[str, dict]) -> str:
+    """One model's table: ``at (chance)`` in percent."""
+    head = " | ".join(MANIPULATIONS)
+    lines = [f"**{model}**", "", f"| asked | failed (with Done) | {head} |"]
+    lines.append("|:--|--:|" + "--:|" * len(MANIPULATIONS))
+    for asked, row in table.items():
+        cells = [
+            "–"
+            if row["at"][m] is None
+            else f"{100 * row['at'][m]:.0f} ({100 * row['chance'][m]:.0f})"
+            for m in MANIPULATIONS
+        ]
+        lines.append(
+            f"| {asked} | {row['failed']} ({row['failed_with_done']}) | {' | '.join(cells)} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, required=True, help="an experiments --out folder")
+    ap.add_argument("--dataset", type=Path, required=True, help="the runs' dataset")
+    ap.add_argument("--models", nargs="+", required=True, help="model names of the run files")
+    ap.add_argument(
+        "--detector", default="learned", help="the runs' detections (as in --detectors)"
+    )
+    ap.add_argument("--out", type=Path, help="write every table as JSON here")
+    args = ap.parse_args(argv)
+    data = Dataset.load(args.dataset.expanduser())
+    result = {}
+    for model in args.models:
+        det = args.detector if model in DETECTION_READERS else "gt"  # the others run once, on gt
+        names = [run_name(model, seed, det) for seed in range(100)]
+        files = [f for f in (args.runs / "runs" / f"{n}.json" for n in names) if f.is_file()]
+        if not files:
+            ap.error(f"no run files of {model} in {args.runs / 'runs'}")
+        records = [r for f in files for r in json.loads(f.read_text())["test_sampled"]]
+        result[model] = {"runs": [f.name for f in files], "table": confusion(records, data)}
+        print(markdown(f"{model} ({len(files)} runs)", result[model]["table"]), end="\n\n")
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

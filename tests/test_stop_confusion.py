@@ -1,0 +1,81 @@
+"""scripts/stop_confusion.py: exact cells on a hand-made scene, and the script on tiny."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+spec = importlib.util.spec_from_file_location(
+    "stop_confusion", Path(__file__).parents[1] / "scripts" / "stop_confusion.py"
+)
+stop_confusion = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(stop_confusion)
+
+#: Ten positions; Heat places 0-1 (two phrases), Cool place 2, Put places 2-5.
+SCENE = {
+    "positions": [[float(k), 0.0] for k in range(10)],
+    "targets": {
+        "heat bread": [0],
+        "heat potato": [1],
+        "cool apple": [2],
+        "put apple": [2, 3, 4, 5],
+    },
+    "affordance_pairs": {
+        "heat bread": ["Heat", "Bread"],
+        "heat potato": ["Heat", "Potato"],
+        "cool apple": ["Cool", "Apple"],
+        "put apple": ["Put", "Apple"],
+    },
+}
+
+
+def _rec(manipulation: str, position: int, success: bool = False, by: str = "done") -> dict:
+    return {
+        "scene": "S",
+        "manipulation": manipulation,
+        "position": position,
+        "success": success,
+        "stopped_by": by,
+    }
+
+
+def test_cells_count_failed_stops_at_each_manipulations_places():
+    data = SimpleNamespace(scenes={"S": SCENE})
+    records = [
+        _rec("Cool", 0),  # at a Heat place
+        _rec("Cool", 1),  # at a Heat place
+        _rec("Cool", 3),  # at a Put place
+        _rec("Cool", 9),  # nowhere
+        _rec("Cool", 7, by="max_steps"),  # failed, but not by Done: not a stop
+        _rec("Cool", 2, success=True),  # a success: not a failure
+    ]
+    row = stop_confusion.confusion(records, data)["Cool"]
+    assert (row["failed"], row["failed_with_done"]) == (5, 4)
+    assert row["at"] == {"Heat": 0.5, "Cool": 0.0, "Wash": 0.0, "Put": 0.25, "Store": 0.0}
+    assert row["chance"] == {"Heat": 0.2, "Cool": 0.1, "Wash": 0.0, "Put": 0.4, "Store": 0.0}
+    assert stop_confusion.confusion(records, data)["Heat"]["at"]["Heat"] is None  # no episodes
+
+
+def test_the_script_reads_every_seed_of_a_model(tiny_dataset, tmp_path, capsys):
+    from affnav_sb3.dataset.folder import Dataset
+
+    scene, rec = next(iter(Dataset.load(tiny_dataset).scenes.items()))
+    runs = tmp_path / "exp" / "runs"
+    runs.mkdir(parents=True)
+    for seed in (0, 1):
+        records = [_rec("Put", seed) | {"scene": scene}]
+        (runs / f"BASELINE_s{seed}.json").write_text(json.dumps({"test_sampled": records}))
+    out = tmp_path / "confusion.json"
+    argv = ["--runs", str(tmp_path / "exp"), "--dataset", str(tiny_dataset), "--out", str(out)]
+    stop_confusion.main([*argv, "--models", "BASELINE"])
+    result = json.loads(out.read_text())["BASELINE"]
+    assert result["runs"] == ["BASELINE_s0.json", "BASELINE_s1.json"]
+    assert result["table"]["Put"]["failed_with_done"] == 2
+    assert "**BASELINE (2 runs)**" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        stop_confusion.main([*argv, "--models", "Ours(GRAPH)"])  # no run files
+    assert "no run files of Ours(GRAPH)" in capsys.readouterr().err
