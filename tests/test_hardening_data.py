@@ -505,6 +505,15 @@ def test_progress_log_lines_have_the_time_left(caplog, monkeypatch) -> None:
     assert caplog.records == []  # a terminal has the bar
 
 
+@pytest.mark.parametrize("terminal", [True, False])
+def test_the_frame_caches_per_frame_bar_shows_only_on_a_terminal(terminal, monkeypatch, tmp_path):
+    from affnav_sb3.dataset import frames
+
+    monkeypatch.setattr(frames, "stderr_is_terminal", lambda: terminal)
+    assert frames.CacheBackend(tmp_path, 64, None).show_progress is terminal
+    assert frames.CacheBackend(tmp_path, 64, None, show_progress=True).show_progress is True
+
+
 def test_a_trainer_without_a_terminal_logs_each_epoch(tiny_dataset: Path, tmp_path: Path) -> None:
     root = _linked_copy(tiny_dataset, tmp_path / "d")
     out = tmp_path / "clf.pt"

@@ -23,7 +23,7 @@ from affnav_sb3.dataset.store import (
     sha256_file,
     write_atomic,
 )
-from affnav_sb3.progress_log import ProgressLog
+from affnav_sb3.progress_log import ProgressLog, stderr_is_terminal
 
 log = logging.getLogger(__name__)
 
@@ -73,15 +73,20 @@ class CacheBackend:
     the dataset folder, or under ``$AFFNAV_CACHE``: :func:`~affnav_sb3.dataset.store.cache_root`),
     memory-mapped, and checked against a SHA-256 sidecar. Missing scenes are rendered lazily,
     one writer per scene under a lock; a read-only dataset's own complete frames are read as
-    they are (:func:`~affnav_sb3.dataset.store.derived_roots`)."""
+    they are (:func:`~affnav_sb3.dataset.store.derived_roots`).
 
-    def __init__(self, dataset: Path, size: int, detector_for, show_progress: bool = True):
+    :param show_progress: a per-frame bar while a scene renders; by default only on a terminal.
+    """
+
+    def __init__(self, dataset: Path, size: int, detector_for, show_progress: bool | None = None):
         self.dataset = Path(dataset)
         self.roots = tuple(base / "frames" for base in derived_roots(dataset))
         self.root = self.roots[0]
         self.size = size
         self.detector_for = detector_for  # record -> GroundTruthDetector
-        self.show_progress = show_progress
+        # A per-frame bar in a log file is a stream of carriage returns: the callers' per-scene
+        # ProgressLog lines say it there instead.
+        self.show_progress = stderr_is_terminal() if show_progress is None else show_progress
         self._open: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def _paths(self, name: str) -> tuple[Path, ...]:
