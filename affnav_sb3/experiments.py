@@ -255,7 +255,7 @@ def run_one(
     progress: bool = False,
     threads: int = 2,
     detector: str = "gt",
-) -> Path:
+) -> Path | None:
     """Train (or resume), select on val, evaluate on test; write ``runs/<name>.json``.
 
     A run is locked while it trains, so that processes started on the same ``out`` share the
