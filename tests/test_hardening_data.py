@@ -514,6 +514,19 @@ def test_the_frame_caches_per_frame_bar_shows_only_on_a_terminal(terminal, monke
     assert frames.CacheBackend(tmp_path, 64, None, show_progress=True).show_progress is True
 
 
+def _scene_lines(root: Path, what: str) -> list[str]:
+    """The expected ProgressLog lines (up to " done") of one pass over the train, then the val
+    scenes; ``what`` holds ``{split}``."""
+    from affnav_sb3.dataset.folder import Dataset
+
+    splits = [r["split"] for r in Dataset.load(root).scenes.values()]
+    return [
+        f"{what.format(split=split)}: scene {k}/{splits.count(split)}"
+        for split in ("train", "val")
+        for k in range(1, splits.count(split) + 1)
+    ]
+
+
 def test_a_trainer_without_a_terminal_logs_each_epoch(tiny_dataset: Path, tmp_path: Path) -> None:
     root = _linked_copy(tiny_dataset, tmp_path / "d")
     out = tmp_path / "clf.pt"
@@ -531,15 +544,8 @@ def test_a_trainer_without_a_terminal_logs_each_epoch(tiny_dataset: Path, tmp_pa
     )
     assert proc.returncode == 0, proc.stderr
     lines = [line.split(" done")[0] for line in proc.stderr.splitlines() if "left" in line]
-    from affnav_sb3.dataset.folder import Dataset
-
-    splits = [r["split"] for r in Dataset.load(root).scenes.values()]
     # One line per scene whose frames it reads (the first trainer renders them), then epochs.
-    frames = [
-        f"{split} frames (rendered on first use): scene {k}/{splits.count(split)}"
-        for split in ("train", "val")
-        for k in range(1, splits.count(split) + 1)
-    ]
+    frames = _scene_lines(root, "{split} frames (rendered on first use)")
     epochs = ["manipulation classifier: epoch 1/2", "manipulation classifier: epoch 2/2"]
     assert lines == frames + epochs, proc.stderr
     assert out.is_file()
@@ -548,8 +554,6 @@ def test_a_trainer_without_a_terminal_logs_each_epoch(tiny_dataset: Path, tmp_pa
 def test_the_detector_trainer_without_a_terminal_logs_each_scene_and_epoch(
     tiny_dataset: Path, tmp_path: Path
 ) -> None:
-    from affnav_sb3.dataset.folder import Dataset
-
     root = _linked_copy(tiny_dataset, tmp_path / "d")
     out = tmp_path / "det.pt"
     args = ["--train-frames", "16", "--val-frames", "16", "--epochs", "1", "--backbone", "none"]
@@ -560,12 +564,7 @@ def test_the_detector_trainer_without_a_terminal_logs_each_scene_and_epoch(
     )
     assert proc.returncode == 0, proc.stderr
     lines = [line.split(" done")[0] for line in proc.stderr.splitlines() if "left" in line]
-    splits = [r["split"] for r in Dataset.load(root).scenes.values()]
-    scenes = [
-        f"detector {split} frames and boxes: scene {k}/{splits.count(split)}"
-        for split in ("train", "val")
-        for k in range(1, splits.count(split) + 1)
-    ]
+    scenes = _scene_lines(root, "detector {split} frames and boxes")
     assert lines == [*scenes, "detector: epoch 1/1"], proc.stderr
 
 
