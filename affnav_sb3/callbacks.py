@@ -24,39 +24,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from affnav_sb3.atomic import atomic_path
 from affnav_sb3.dataset.episodes import stratified_subset
-from affnav_sb3.metrics import MANIPULATIONS, summarize
+from affnav_sb3.metrics import MANIPULATIONS, is_flat, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
 
 log = logging.getLogger(__name__)
-
-
-#: The flatness rule's minimum number of evaluations: a curve is never called flat before it.
-#: At 20, each quarter that the rule compares holds 5 evaluations (1000 val episodes at 200).
-FLAT_MIN_EVALS = 20
-#: The rule's identity, part of a run's config hash: a run stopped by another rule is redone.
-FLAT_RULE = f"mean of the last quarter vs the quarter before, >= {FLAT_MIN_EVALS} evaluations"
-
-
-def is_flat(success_rates: Sequence[float], points: float, min_evals: int = FLAT_MIN_EVALS) -> bool:
-    """Whether a val SR curve has flattened: it has at least ``min_evals`` evaluations, and the
-    mean SR of its last quarter exceeds the mean of the quarter before it by less than
-    ``points`` SR points.
-
-    Means, not maxima: one val evaluation of 200 episodes has a standard error of about 3.4
-    points, so the best of a noisy curve is biased upwards, and a rule on maxima stops a curve
-    that still rises as soon as an early evaluation was lucky (a BASELINE run on ``bench`` rose
-    from 11% to 41% in 1M steps and was stopped there, its last two evaluations 3.5 points
-    under that one lucky 41%). A curve that peaked early and fell is flat.
-
-    :param success_rates: the val SR (0-1) at each evaluation, in order.
-    :param points: the tolerance, in SR points (1.0 = one point); 0: never flat.
-    """
-    sr = np.asarray(success_rates, dtype=float)
-    if points <= 0 or len(sr) < max(min_evals, 2):
-        return False
-    q = max(len(sr) // 4, 1)
-    return bool(100 * (sr[-q:].mean() - sr[-2 * q : -q].mean()) < points)
 
 
 class AffNavEvalCallback(BaseCallback):

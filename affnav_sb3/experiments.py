@@ -30,7 +30,7 @@ import json
 import logging
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -39,7 +39,16 @@ import numpy as np
 
 from affnav_sb3.atomic import build_lock
 from affnav_sb3.dataset.store import write_atomic
-from affnav_sb3.metrics import END_FIELDS, FLIPS, MANIPULATIONS, TABLE1_GROUPS, compare, summarize
+from affnav_sb3.metrics import (
+    END_FIELDS,
+    FLAT_RULE,
+    FLIPS,
+    MANIPULATIONS,
+    TABLE1_GROUPS,
+    compare,
+    is_flat,
+    summarize,
+)
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import EVAL_ENVS
 
@@ -110,7 +119,7 @@ class Protocol:
     frozen: str = "auto"  # --classifier/--encoder/--landscape: trained once per dataset
     features: str = "table"  # --features: offline tables (the speed) or live
     eval_envs: int = EVAL_ENVS  # test envs stepped together (sampled results depend on it)
-    stop_when_flat: float = 0.0  # SR points (affnav_sb3.callbacks.is_flat); 0: all the steps
+    stop_when_flat: float = 0.0  # SR points (affnav_sb3.metrics.is_flat); 0: all the steps
 
     def run_spec(
         self,
@@ -170,10 +179,11 @@ PROTOCOLS = {
     "quick": Protocol("bench", 3, 300_000, 50_000, 200, None),
     # 3 seeds on the full dataset (40 test scenes).
     "paper": Protocol("full", 3, 1_000_000, 100_000, 200, None),
-    # Issue 21: every run until its val curve is flat (over at least 20 evaluations, the mean
-    # val SR of the last quarter is less than 1 point above the quarter's before), capped at 5M
-    # env steps.
-    "converged": Protocol("bench", 3, 5_000_000, 100_000, 200, None, stop_when_flat=1.0),
+    # Issue 21: every run for 5M env steps. A stop rule (metrics.is_flat, 1 point) stopped two
+    # of three Ours(ALL) seeds on a plateau at 2.0M and 2.3M, before the jump in Cool SR that the
+    # other runs made between 1.6M and 2.6M; an equal budget compares the models, a rule their
+    # plateaus. Whether each curve ends flat is reported, not used to stop.
+    "converged": Protocol("bench", 3, 5_000_000, 100_000, 200, None),
 }
 
 
@@ -211,10 +221,19 @@ def config_hash(model: str, seed: int, proto: Protocol, dataset: Path, detector:
     if detector != "gt":  # runs made before the detector axis read the ground truth
         key["detector"] = detector
     if proto.stop_when_flat:
-        from affnav_sb3.callbacks import FLAT_RULE
-
         key["flat_rule"] = FLAT_RULE
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def training_hash(
+    model: str, seed: int, proto: Protocol, dataset: Path, detector: str = "gt"
+) -> str:
+    """What a run's training folder must match to be resumed: :func:`config_hash` without the
+    budget and the stop rule, which decide only how far a run trains (the learning rate is
+    constant). A run stopped under one budget or rule is continued under another, not trained
+    again."""
+    plain = replace(proto, steps=0, stop_when_flat=0.0)
+    return config_hash(model, seed, plain, dataset, detector)
 
 
 def frozen_checkpoints(run_dir: Path) -> dict[str, str]:
@@ -305,7 +324,8 @@ def _run_locked(
         changes = FIDELITY[model][1] if model in FIDELITY else None
         spec = proto.run_spec(extractor, seed, dataset, DETECTORS[detector], threads, changes)
         stamp = logs / "config_hash"
-        stale = stamp.is_file() and stamp.read_text().strip() != chash
+        thash = training_hash(model, seed, proto, dataset, detector)
+        stale = stamp.is_file() and stamp.read_text().strip() != thash
 
         def resumable() -> bool:  # a spec that --resume accepts (none: an older version's)
             try:
@@ -322,7 +342,7 @@ def _run_locked(
 
             shutil.rmtree(run_dir)
         logs.mkdir(parents=True, exist_ok=True)
-        write_atomic(stamp, chash + "\n")
+        write_atomic(stamp, thash + "\n")
         run(spec, logs, progress=progress, resume=run_dir.is_dir())
         result["frozen_sha256"] = frozen_checkpoints(run_dir)
         evals = np.load(run_dir / "evaluations.npz")
@@ -443,6 +463,50 @@ def paired_lines(
             + " (2 / 2^n): a clustered p at that value is as small as this test set allows."
         )
     return [*lines, ""]
+
+
+def run_lines(results: dict[str, list[dict]]) -> list[str]:
+    """A Markdown table with one row per trained run: how far it trained (env steps and
+    training episodes), its best val SR and where, whether its val curve ends flat
+    (:func:`~affnav_sb3.metrics.is_flat` at 1 point), and the best checkpoint's test results
+    (macro ALL and L≥5, sampled, and greedy ALL, and SR per manipulation).
+
+    :param results: method -> its run records (those without a val curve are left out).
+    """
+    rows = []
+    for m, rs in results.items():
+        for r in sorted(rs, key=lambda r: r["seed"]):
+            curve = r.get("curve")
+            if not curve or not curve.get("timesteps"):
+                continue
+            s, g = _summary(r), summarize(r["test_greedy"])
+            episodes = curve.get("episodes")
+            sr = curve["success_rate"]
+            cells = [f"{m} s{r['seed']}", f"{curve['timesteps'][-1] / 1e6:.1f}M"]
+            cells.append(f"{int(episodes[-1]):,}" if episodes else "–")
+            cells.append(f"{100 * max(sr):.1f} ({r['best_step'] / 1e6:.1f}M)")
+            cells.append("yes" if is_flat(sr, 1.0) else "no")
+            cells += [f"{100 * s['average'][k]:.1f}" for k in ("sr", "spl")]
+            cells += [f"{100 * s['l_ge_5_macro']['sr']:.1f}", f"{100 * g['average']['sr']:.1f}"]
+            per = [s["manipulations"][man]["sr"] for man in MANIPULATIONS]
+            cells += ["–" if v is None else f"{100 * v:.1f}" for v in per]
+            rows.append(f"| {' | '.join(cells)} |")
+    if not rows:
+        return []
+    head = "| run | env steps | training episodes | best val SR (at) | val flat at end |"
+    head += " ALL SR | ALL SPL | L≥5 SR | greedy ALL SR | "
+    head += " | ".join(f"{man} SR" for man in MANIPULATIONS) + " |"
+    return [
+        "## Runs",
+        "",
+        head,
+        "|:--|--:|--:|--:|:-:|" + "--:|" * (4 + len(MANIPULATIONS)),
+        *rows,
+        "",
+        "ALL and L≥5 are macro means, on the best val checkpoint. Flat at end: "
+        f"`metrics.is_flat` within 1 SR point ({FLAT_RULE}).",
+        "",
+    ]
 
 
 def write_tables(
@@ -567,6 +631,7 @@ def write_tables(
             if base and by_detector.get((m, d))
         ]
         lines += paired_lines(pairs)
+    lines += run_lines(results)
     path = out / "tables.md"
     write_atomic(path, "\n".join(lines) + "\n")
     return path

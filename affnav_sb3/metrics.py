@@ -26,7 +26,7 @@ the L >= 5 episodes of each manipulation. Comparisons with the paper's numbers u
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -39,7 +39,9 @@ __all__ = [
     "MANIPULATIONS",
     "PAPER_TABLES",
     "EpisodeRecord",
+    "FLAT_RULE",
     "format_tables",
+    "is_flat",
     "Comparison",
     "compare",
     "paired_test",
@@ -48,6 +50,36 @@ __all__ = [
     "spl",
     "summarize",
 ]
+
+
+#: The flatness rule's minimum number of evaluations: a curve is never called flat before it.
+#: At 20, each quarter that the rule compares holds 5 evaluations (1000 val episodes at 200).
+FLAT_MIN_EVALS = 20
+#: The rule's identity, part of a run's config hash: a run stopped by another rule is another
+#: result, continued from its checkpoints (``experiments.training_hash``).
+FLAT_RULE = f"mean of the last quarter vs the quarter before, >= {FLAT_MIN_EVALS} evaluations"
+
+
+def is_flat(success_rates: Sequence[float], points: float, min_evals: int = FLAT_MIN_EVALS) -> bool:
+    """Whether a val SR curve has flattened: it has at least ``min_evals`` evaluations, and the
+    mean SR of its last quarter exceeds the mean of the quarter before it by less than
+    ``points`` SR points.
+
+    Means, not maxima: one val evaluation of 200 episodes has a standard error of about 3.4
+    points, so the best of a noisy curve is biased upwards, and a rule on maxima stops a curve
+    that still rises as soon as an early evaluation was lucky (a BASELINE run on ``bench`` rose
+    from 11% to 41% in 1M steps and was stopped there, its last two evaluations 3.5 points
+    under that one lucky 41%). A curve that peaked early and fell is flat.
+
+    :param success_rates: the val SR (0-1) at each evaluation, in order.
+    :param points: the tolerance, in SR points (1.0 = one point); 0: never flat.
+    """
+    sr = np.asarray(success_rates, dtype=float)
+    if points <= 0 or len(sr) < max(min_evals, 2):
+        return False
+    q = max(len(sr) // 4, 1)
+    return bool(100 * (sr[-q:].mean() - sr[-2 * q : -q].mean()) < points)
+
 
 L_MIN = 5  # the paper's "L >= 5" subset: episodes that need at least 5 actions
 

@@ -68,7 +68,7 @@ LATER_FIELDS = {
 #: The shipped default hyperparameters (package data, so that a wheel install has them).
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: Fields that ``--resume`` may change: how long and how fast, not what is trained.
-RESUMABLE = ("n_timesteps", "num_threads", "device", "log_interval")
+RESUMABLE = ("n_timesteps", "stop_when_flat", "num_threads", "device", "log_interval")
 #: Env kwargs that the run sets itself, and what to do instead.
 RUN_ENV_KWARGS = {
     "dataset": "set the dataset with --dataset",
@@ -101,7 +101,7 @@ class RunSpec:
     :param branch_norm: LayerNorm each branch before the fusion (an ablation).
     :param probabilities: the manipulation nodes' ``P``, ``raw`` or ``calibrated``.
     :param stop_when_flat: stop once the val curve is flat within this many SR points (see
-        :func:`affnav_sb3.callbacks.is_flat`); 0: train all ``n_timesteps``.
+        :func:`affnav_sb3.metrics.is_flat`); 0: train all ``n_timesteps``.
     """
 
     algo: str = "a2c"

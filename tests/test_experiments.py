@@ -4,12 +4,13 @@ inputs."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from affnav_sb3.experiments import main, write_tables
+from affnav_sb3.experiments import PROTOCOLS, main, run_one, training_hash, write_tables
 from affnav_sb3.metrics import paired_test
 
 
@@ -43,6 +44,21 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     before = (out / "runs" / "Ours_ALL_s0.json").stat().st_mtime_ns
     main(argv)  # a finished run (same config hash) is skipped
     assert (out / "runs" / "Ours_ALL_s0.json").stat().st_mtime_ns == before
+    # Under another stop rule the run is a new result, but the same training: it is continued
+    # from its checkpoints (the first one is kept as it was), not trained again.
+    ckpts = out / "logs" / "Ours_ALL_s0" / "a2c/AffNav-AffordanceNav-v0_1" / "checkpoints"
+    first_ckpt = min(ckpts.iterdir(), key=lambda p: int(p.name.split("_")[1]))
+    kept = first_ckpt.stat().st_mtime_ns
+    ruled = replace(PROTOCOLS["smoke"], stop_when_flat=1.0)
+    run_one("Ours(ALL)", 0, ruled, tiny_dataset, out)
+    assert first_ckpt.stat().st_mtime_ns == kept
+    assert (
+        json.loads((out / "runs" / "Ours_ALL_s0.json").read_text())["config_hash"]
+        != (run["config_hash"])
+    )
+    stamp = (out / "logs" / "Ours_ALL_s0" / "config_hash").read_text().strip()
+    assert stamp == training_hash("Ours(ALL)", 0, PROTOCOLS["smoke"], tiny_dataset)
+    assert stamp == training_hash("Ours(ALL)", 0, replace(ruled, steps=256), tiny_dataset)
     # A training folder left by another protocol or version is not resumed: it is trained again.
     logs = out / "logs" / "BASELINE_s0"
     (logs / "config_hash").write_text("another\n")
@@ -50,8 +66,9 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     first = (logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml").stat().st_mtime_ns
     main([*argv[:-3], "BASELINE"])
     assert (logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml").stat().st_mtime_ns != first
-    rerun = json.loads((out / "runs" / "BASELINE_s0.json").read_text())
-    assert (logs / "config_hash").read_text().strip() == rerun["config_hash"]
+    assert (logs / "config_hash").read_text().strip() == training_hash(
+        "BASELINE", 0, PROTOCOLS["smoke"], tiny_dataset
+    )
 
 
 def test_paired_test_finds_a_real_difference_and_not_a_null_one():
@@ -98,8 +115,27 @@ def test_write_tables_on_three_hand_made_runs_gives_exact_cells(tmp_path):
             _run("Ours(ALL)", 2, {0, 1, 2, 3, 6, 7, 8, 9}),
         ],
     }
+    # Two runs with val curves, one flat at 50% and one rising, for the table of runs.
+    steps = [100_000 * (i + 1) for i in range(20)]
+    for seed, sr in ((2, [0.5] * 20), (1, [0.02 * i for i in range(20)])):
+        run = results["Ours(ALL)"][seed]
+        run["curve"] = {
+            "timesteps": steps,
+            "success_rate": sr,
+            "episodes": [200 * (i + 1) for i in range(20)],
+        }
+        run["best_step"], run["test_greedy"] = (
+            1_000_000,
+            _run("Ours(ALL)", seed, {6})["test_sampled"],
+        )
     write_tables(tmp_path, [1, 2, 3], results, "hand-made")
     text = (tmp_path / "tables.md").read_text()
+    # The runs: macro ALL 60 (Heat, Cool, Put 100; Wash, Store 0), L≥5 60, greedy 1 of 4 Put.
+    runs = text[text.index("## Runs") :]
+    row = "| Ours(ALL) s2 | 2.0M | 4,000 | 50.0 (1.0M) | yes | 60.0 | 60.0 | 60.0 | 5.0 "
+    assert row + "| 100.0 | 100.0 | 0.0 | 100.0 | 0.0 |" in runs
+    assert "| Ours(ALL) s1 | 2.0M | 4,000 | 38.0 (1.0M) | no | " in runs
+    assert "| Ours(ALL) s0 " not in runs and "| BASELINE s0 " not in runs  # no val curve
     # mean ± sd [± t(0.975, 2) sd / sqrt(3)], t = 4.3027: ALL (macro), then ALL (per episode).
     assert "| BASELINE | 15.0 ± 5.0 [±12.4] | 15.0 ± 5.0 [±12.4] | 25.0 ± 8.3 [±20.7] |" in text
     assert "| Ours(ALL) | 45.0 ± 15.0 [±37.3] | 45.0 ± 15.0 [±37.3] | 50.0 ± 16.7 [±41.4] |" in text

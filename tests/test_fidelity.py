@@ -13,9 +13,9 @@ import torch as th
 import yaml
 from stable_baselines3.common.preprocessing import preprocess_obs
 
-from affnav_sb3.callbacks import is_flat
 from affnav_sb3.extractors import OMGExtractor
 from affnav_sb3.graph import OMGraph
+from affnav_sb3.metrics import is_flat
 from affnav_sb3.models import UsageError
 from affnav_sb3.perception.calibration import calibration_for, fit_platt
 from affnav_sb3.spec import make_spec

@@ -177,7 +177,9 @@ def test_resume_needs_no_flag_repeated(tiny_dataset, tmp_path: Path) -> None:
         check_resume(run, given)
 
 
-def test_resume_accepts_a_longer_budget_and_a_moved_dataset(tiny_dataset, tmp_path) -> None:
+def test_resume_accepts_a_longer_budget_another_stop_rule_and_a_moved_dataset(
+    tiny_dataset, tmp_path
+) -> None:
     import shutil
 
     moved = tmp_path / "moved"
@@ -185,7 +187,8 @@ def test_resume_accepts_a_longer_budget_and_a_moved_dataset(tiny_dataset, tmp_pa
     for name in ("manifest.json", "graph.json", "affordances.json"):  # what the identity reads
         shutil.copy(tiny_dataset / name, moved / name)
     run = _stored_run(tmp_path, _cli("--dataset", str(tiny_dataset), "-n", "64"), tiny_dataset)
-    assert check_resume(run, _cli("--dataset", str(moved), "-n", "999")).name.startswith("model_")
+    longer = _cli("--dataset", str(moved), "-n", "999", "--stop-when-flat", "2")
+    assert check_resume(run, longer).name.startswith("model_")
     other = tmp_path / "other"
     shutil.copytree(moved, other)
     (other / "manifest.json").write_text((moved / "manifest.json").read_text() + " ")
