@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import torch as th
 import yaml
 
 import affnav_sb3
@@ -205,7 +206,9 @@ def detector_setup(choice: str, dataset: Path, progress: bool = True) -> dict:
     with open(path.with_name(path.name + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel runs train and store it once
         if not path.is_file() or not (detections_dir(dataset, path) / "meta.json").is_file():
+            # The run's --num-threads (set before resolving), not the trainer's default.
             argv = ["--dataset", str(dataset), "--out", str(path)]
+            argv += ["--num-threads", str(th.get_num_threads())]
             if not path.is_file():
                 log.info("training the tool detector once for %s -> %s", dataset, path)
                 argv += ["--backbone", resolve_frozen("encoder", "auto", dataset, progress)]

@@ -268,3 +268,23 @@ def test_train_records_its_detector_and_evaluate_and_resume_follow_it(tiny_datas
     resumed = run(tmp_path / "gt", "--resume", "-n", "96")
     assert resumed == gt
     assert ModelAgent(gt / "final_model.zip").detector == {"detector": "gt"}
+
+
+def test_the_detector_cli_leaves_the_callers_thread_count(tiny_dataset, tmp_path):
+    """``train --detector auto`` trains the detector in-process: the trainer's ``--num-threads``
+    must not become the run's (it once turned ``train --num-threads 1`` into 2 threads)."""
+    import shutil
+
+    out = tmp_path / "detector.pt"
+    for name in ("detector.pt", "detector.pt.sha256"):
+        shutil.copy(tiny_dataset / name, tmp_path / name)
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        argv = ["--dataset", str(tiny_dataset), "--out", str(out), "--no-precompute", "--backbone"]
+        argv += ["none"]
+        train_detector.main([*argv, "--no-progress", "--num-threads", "2"])  # the trained path
+        assert th.get_num_threads() == 1
+    finally:
+        th.set_num_threads(before)
+    assert json.loads((tmp_path / "detector.json").read_text())["map50"] >= 0

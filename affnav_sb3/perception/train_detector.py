@@ -393,6 +393,7 @@ def main(argv: list[str] | None = None) -> Path:
                 f"python -m affnav_sb3.perception.train_encoder --dataset {args.dataset} --out "
                 f"{backbone}, or pass --backbone none"
             )
+    previous = th.get_num_threads()  # train calls this in-process: its own count stands after
     th.set_num_threads(args.num_threads)
     report = args.out.with_suffix(".json")
     try:
@@ -450,6 +451,8 @@ def main(argv: list[str] | None = None) -> Path:
             log.info("detections of every cached frame in %s", folder)
     except (DatasetError, ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {str(e).splitlines()[0]}")
+    finally:
+        th.set_num_threads(previous)
     print(
         f"val mAP@0.5 {metrics['map50']:.3f}, mAP@[.5:.95] {metrics['map']:.3f}; recall@0.5 of "
         "key tools: "
