@@ -181,7 +181,7 @@ PROTOCOLS = {
     "paper": Protocol("full", 3, 1_000_000, 100_000, 200, None),
     # Issue 21: every run for 5M env steps. A stop rule (metrics.is_flat, 1 point) stopped two
     # of three Ours(ALL) seeds on a plateau at 2.0M and 2.3M, before the jump in Cool SR that the
-    # other runs made between 1.6M and 2.6M; an equal budget compares the models, a rule their
+    # other runs made between 1.6M and 2.8M; an equal budget compares the models, a rule their
     # plateaus. Whether each curve ends flat is reported, not used to stop.
     "converged": Protocol("bench", 3, 5_000_000, 100_000, 200, None),
 }
