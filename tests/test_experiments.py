@@ -52,10 +52,8 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     ruled = replace(PROTOCOLS["smoke"], stop_when_flat=1.0)
     run_one("Ours(ALL)", 0, ruled, tiny_dataset, out)
     assert first_ckpt.stat().st_mtime_ns == kept
-    assert (
-        json.loads((out / "runs" / "Ours_ALL_s0.json").read_text())["config_hash"]
-        != (run["config_hash"])
-    )
+    ruled_run = json.loads((out / "runs" / "Ours_ALL_s0.json").read_text())
+    assert ruled_run["config_hash"] != run["config_hash"]
     stamp = (out / "logs" / "Ours_ALL_s0" / "config_hash").read_text().strip()
     assert stamp == training_hash("Ours(ALL)", 0, PROTOCOLS["smoke"], tiny_dataset)
     assert stamp == training_hash("Ours(ALL)", 0, replace(ruled, steps=256), tiny_dataset)
