@@ -483,7 +483,7 @@ def main(argv: list[str] | None = None) -> None:
         nargs="*",
         metavar="SIZE",
         help="also pre-render the frame cache of every scene at these image sizes "
-        "(default 64); otherwise the env renders it lazily",
+        "(default 64), in --workers processes; otherwise the env renders it lazily",
     )
     ap.add_argument(
         "--no-detector",
@@ -500,7 +500,7 @@ def main(argv: list[str] | None = None) -> None:
         check_args(args.preset, out, args.workers, args.seed, args.frames)
         collect(args.preset, out, args.workers, args.resume, args.seed, args.ray)
         if args.frames is not None:
-            render_frames(out, args.frames or [64])
+            render_frames(out, args.frames or [64], args.workers)
         if not args.no_detector:
             train_dataset_detector(out)
     except (UsageError, store.DatasetError, OSError) as e:

@@ -15,9 +15,11 @@ def build_tiny(root: Path) -> Path:
     default detections are its stored rows (the real command, a few seconds), so that every env
     test reads them as users' envs do."""
     from affnav_sb3.collect import collect
+    from affnav_sb3.dataset.frames import render_frames
     from affnav_sb3.perception import train_detector
 
     collect("tiny", root, workers=2, quiet=True)
+    render_frames(root, [64], workers=2)  # what train_detector would render on one core
     train_detector.main(
         ["--dataset", str(root), "--out", str(root / "detector.pt"), "--backbone", "none"]
         + ["--train-frames", "96", "--val-frames", "48", "--epochs", "1", "--no-progress"]

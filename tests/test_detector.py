@@ -130,6 +130,7 @@ def test_a_killed_training_resumes_to_the_uninterrupted_weights(
     assert not (tmp_path / "cut.pt.partial").exists()
     a, b = load_detector(whole).state_dict(), load_detector(cut).state_dict()
     assert all(th.equal(a[k], b[k]) for k in a)
+    assert cut.read_bytes() == whole.read_bytes()  # so the SHA-256 that rows are keyed by, too
     report = json.loads(cut.with_suffix(".json").read_text())
     assert {"map50", "map", "per_type", "key_tool_recall50", "rows"} <= set(report)
     assert [h["epoch"] for h in report["history"]] == [1, 2]

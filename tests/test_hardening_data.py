@@ -450,7 +450,11 @@ def _scenes_only(tiny_dataset: Path, to: Path) -> Path:
     to.mkdir()
     shutil.copytree(tiny_dataset / "scenes", to / "scenes")
     shutil.copytree(tiny_dataset / "frames", to / "frames", copy_function=os.link)
-    for lock in (to / "frames").glob("*.lock"):
+    # The fixture's stored detector rows: a detector trained with its flags has its bytes, so
+    # write_detections finds every scene stored (minutes of forwards saved), and any other
+    # checkpoint names another folder.
+    shutil.copytree(tiny_dataset / "detections", to / "detections", copy_function=os.link)
+    for lock in [*(to / "frames").glob("*.lock"), *(to / "detections").rglob("*.lock")]:
         lock.unlink()
     return to
 
@@ -465,7 +469,8 @@ def test_collect_finishes_a_dataset_that_gym_make_reads(tiny_dataset: Path, tmp_
     root = _scenes_only(tiny_dataset, tmp_path / "d")
     monkeypatch.setattr(collect, "DETECTOR_FLAGS", CHEAP_DETECTOR)  # the stage, a small net
     collect.main(["--preset", "tiny", "--out", str(root), "--resume", "--workers", "1"])
-    assert (root / "detector.pt").is_file()
+    # Trained again with the fixture's seed and flags, the detector is the fixture's, bit for bit.
+    assert (root / "detector.pt").read_bytes() == (tiny_dataset / "detector.pt").read_bytes()
     env = gym.make("AffNav/AffordanceNav-v0", dataset=str(root))
     check_env(env.unwrapped)
     env.close()

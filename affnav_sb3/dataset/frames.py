@@ -118,18 +118,23 @@ class CacheBackend:
                 np.save(tmp, arr)
         write_atomic(p_sha, " ".join(sha256_file(p) for p in paths) + "\n")
 
+    def _complete(self, record: dict) -> Path | None:
+        """The first frames folder that holds the scene's complete frames, if any."""
+        # The sidecar is written last: where it exists, the frames are complete.
+        for root in self.roots:
+            if frame_paths(self.dataset, record["scene"], self.size, root)[3].exists():
+                return root
+        return None
+
     def _load(self, record: dict) -> tuple[np.ndarray, ...]:
         name = record["scene"]
         if name not in self._open:
-            # The sidecar is written last: where it exists, the frames are complete.
-            found = [
-                r for r in self.roots if frame_paths(self.dataset, name, self.size, r)[3].exists()
-            ]
-            folder = found[0] if found else self.root
+            found = self._complete(record)
+            folder = found or self.root
             *paths, p_sha = frame_paths(self.dataset, name, self.size, folder)
             key = str(paths[0].resolve())
             if key not in _VERIFIED:  # hash once per process; envs then share the memmaps
-                if not found:
+                if found is None:
                     self._build_locked(record)
                 if p_sha.read_text().split() != [sha256_file(p) for p in paths]:
                     raise DatasetError(
@@ -157,11 +162,24 @@ class CacheBackend:
 _VERIFIED: dict[str, tuple[np.ndarray, ...]] = {}
 
 
-def render_frames(root: Path, sizes: list[int]) -> None:
+def _render_scene(task: tuple[str, int, str]) -> str:
+    """Pool task: render (or find rendered) one scene's frames; another process verifies them."""
+    from affnav_sb3.dataset.detections import detector_for_scene
+    from affnav_sb3.dataset.folder import Dataset
+
+    root, size, name = task
+    data = Dataset.load(Path(root))
+    cache = CacheBackend(Path(root), size, lambda rec: detector_for_scene(rec, data.tools), False)
+    cache._build_locked(data.scenes[name])
+    return name
+
+
+def render_frames(root: Path, sizes: list[int], workers: int = 1) -> None:
     """Pre-render (or verify) the cache backend's frames of every scene of a dataset.
 
     :param root: the dataset folder.
     :param sizes: frame sides in pixels.
+    :param workers: processes rendering scenes in parallel (pybullet renders on one core).
     """
     from affnav_sb3.dataset.detections import detector_for_scene
     from affnav_sb3.dataset.folder import Dataset
@@ -171,6 +189,20 @@ def render_frames(root: Path, sizes: list[int]) -> None:
         cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
         records = list(data.scenes.values())
         stages = ProgressLog(f"frame cache {size}px", len(records), log, unit="scene")
-        for rec in tqdm(records, desc=f"frames {size}px", unit="scene"):
+        if workers > 1:
+            import multiprocessing as mp
+
+            # Each scene is built under its own lock, so this and any other writer share the work.
+            todo = [(str(root), size, r["scene"]) for r in records if not cache._complete(r)]
+            with mp.get_context("spawn").Pool(min(workers, max(len(todo), 1))) as pool:
+                for name in tqdm(
+                    pool.imap_unordered(_render_scene, todo),
+                    total=len(todo),
+                    desc=f"frames {size}px",
+                    unit="scene",
+                ):
+                    stages.step(name)
+        for rec in records:  # renders what is left serially, and verifies every scene once
             cache._load(rec)
-            stages.step(rec["scene"])
+            if workers <= 1:
+                stages.step(rec["scene"])

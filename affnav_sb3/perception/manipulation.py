@@ -23,6 +23,7 @@ import hashlib
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -185,15 +186,37 @@ def save_classifier(
     return save_atomic(payload, path)
 
 
+#: Metrics that time a training. Its JSON report keeps them; its checkpoint leaves them out, so
+#: that a network trained again with the same seed, data and thread count has the same bytes,
+#: and so the same SHA-256 (which run configs, feature tables and detector rows are keyed by).
+CLOCK_KEYS = frozenset({"seconds", "label_seconds", "wall_seconds"})
+
+
+def canonical(value: Any) -> Any:
+    """``value`` without the :data:`CLOCK_KEYS` entries of its nested dicts, and with its strings
+    interned: pickle refers back to a string object it has written, so two payloads with equal
+    values but differently shared strings (one resumed from a checkpoint) had other bytes."""
+    if isinstance(value, dict):
+        return {canonical(k): canonical(v) for k, v in value.items() if k not in CLOCK_KEYS}
+    if isinstance(value, (list, tuple)):
+        return type(value)(canonical(v) for v in value)
+    if isinstance(value, str):
+        return sys.intern(value)
+    return value
+
+
 def save_atomic(payload: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     """``torch.save`` through a temporary file in the same folder, so ``path`` is whole or
-    absent (a killed training never leaves half a checkpoint).
+    absent (a killed training never leaves half a checkpoint); the bytes depend only on the
+    payload's values (:func:`canonical`).
 
     :param payload: plain data and tensors (loadable with ``weights_only=True``).
     """
     path = Path(path)
-    with atomic_path(path) as tmp:
-        th.save(payload, tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        # Through a file object, torch names the zip's folder "archive"; given a path it uses
+        # the (random) temporary file's name, and no two saves had the same bytes.
+        th.save(canonical(payload), f)
     # Its SHA-256 record (sha256sum format), which reusers check (affnav_sb3.resolve): a file
     # corrupted later fails the check instead of loading as other weights.
     with atomic_path(path.with_name(path.name + ".sha256")) as tmp:

@@ -400,7 +400,7 @@ def main(argv: list[str] | None = None) -> Path:
         if args.out.is_file():
             payload = check_for_dataset(args.out, args.dataset)
             log.info("%s is trained; not retraining", args.out)
-            metrics = payload["metrics"]
+            metrics, trained = payload["metrics"], False
             model = load_detector(args.out)
         else:
             manifest = sha256_file(args.dataset / "manifest.json")
@@ -438,7 +438,10 @@ def main(argv: list[str] | None = None) -> Path:
             write_sheet(model, val_set, args.out.with_suffix(".png"))
             partial.unlink(missing_ok=True)
             partial.with_name(partial.name + ".sha256").unlink(missing_ok=True)  # its record
-        write_atomic(report, json.dumps(_plain(metrics), indent=1) + "\n")
+            trained = True
+        if trained or not report.is_file():
+            # A checkpoint's metrics have no clock entries (canonical): a report keeps its own.
+            write_atomic(report, json.dumps(_plain(metrics), indent=1) + "\n")
         if not args.no_precompute:
             folder = write_detections(
                 args.dataset,
