@@ -23,25 +23,31 @@ def build_tiny(root: Path) -> Path:
     train_detector.main(
         ["--dataset", str(root), "--out", str(root / "detector.pt"), "--backbone", "none"]
         + ["--train-frames", "96", "--val-frames", "48", "--epochs", "1", "--no-progress"]
-        + ["--num-threads", "1"]
+        + ["--num-threads", "2"]
     )
     return root
 
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
-    """One tiny dataset per test session. With ``AFFNAV_TEST_TINY=PATH`` (local runs; CI leaves
-    it unset) it is built once at PATH and each session works on a copy of it."""
+    """One tiny dataset per test run. The suite runs in pytest-xdist workers (``-n 2``): the
+    first worker to need it builds it once, beside the workers' temporary folders and under a
+    lock, and each works on its own copy. With ``AFFNAV_TEST_TINY=PATH`` (local runs; CI leaves
+    it unset) it is built once at PATH and kept."""
     import shutil
+
+    from affnav_sb3.atomic import build_lock
 
     root = tmp_path_factory.mktemp("data") / "tiny"
     kept = os.environ.get("AFFNAV_TEST_TINY")
-    if not kept:
+    if not kept and "PYTEST_XDIST_WORKER" not in os.environ:
         return build_tiny(root)
-    if not (Path(kept) / "detector.pt").is_file():
-        shutil.rmtree(kept, ignore_errors=True)
-        build_tiny(Path(kept))
-    shutil.copytree(kept, root, ignore=shutil.ignore_patterns("features", "*.lock"))
+    shared = Path(kept) if kept else tmp_path_factory.getbasetemp().parent / "tiny"
+    with build_lock(f"{shared}.lock"):
+        if not (shared / "detector.pt").is_file():
+            shutil.rmtree(shared, ignore_errors=True)
+            build_tiny(shared)
+    shutil.copytree(shared, root, ignore=shutil.ignore_patterns("features", "*.lock"))
     return root
 
 

@@ -13,6 +13,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import affnav_sb3
 from affnav_sb3.agents import make_agent
+from affnav_sb3.dataset.episodes import grid_for
+from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.store import DatasetError
 from affnav_sb3.evaluate import run_episodes
 from affnav_sb3.metrics import summarize
@@ -20,7 +22,10 @@ from affnav_sb3.metrics import summarize
 
 @pytest.mark.parametrize("env_id", list(affnav_sb3.ENV_IDS))
 def test_check_env_every_registered_id(env_id, tiny_dataset):
-    env = gym.make(env_id, dataset=tiny_dataset, split="val")
+    # The smallest scene: the 128 px id renders the frame cache of each scene it visits.
+    val = {n: r for n, r in Dataset.load(tiny_dataset).scenes.items() if r["split"] == "val"}
+    scene = min(val, key=lambda n: grid_for(val[n]["floorplan"]).n_states)
+    env = gym.make(env_id, dataset=tiny_dataset, split="val", scenes=[scene])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         gym_check_env(env.unwrapped, skip_render_check=True)

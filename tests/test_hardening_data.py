@@ -441,7 +441,7 @@ def test_a_yaml_config_cannot_run_code(tmp_path: Path) -> None:
 
 # ------------------------------------------- 16: a freshly collected dataset works in gym.make
 CHEAP_DETECTOR = ["--backbone", "none", "--train-frames", "96", "--val-frames", "48"]
-CHEAP_DETECTOR += ["--epochs", "1", "--no-progress", "--num-threads", "1"]
+CHEAP_DETECTOR += ["--epochs", "1", "--no-progress", "--num-threads", "2"]
 
 
 def _scenes_only(tiny_dataset: Path, to: Path) -> Path:
