@@ -536,8 +536,9 @@ def run(
     """
     preflight(spec)
     _check_folders(Path(log_folder), tensorboard_log)
-    th.set_num_threads(spec.num_threads)
     claimed = (run_folder.latest if resume else run_folder.claim)(log_folder, spec.algo, spec.env)
+    previous = th.get_num_threads()  # a caller in the same process keeps its own count after
+    th.set_num_threads(spec.num_threads)
     try:
         path = claimed.path
         ckpt = None
@@ -560,6 +561,7 @@ def run(
         _report(path, evaluator, resolved.dataset)
     finally:
         claimed.release()
+        th.set_num_threads(previous)
     return result
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch as th
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -85,6 +86,7 @@ def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path)
     # One case trains the default frozen networks (auto); the rest use untrained ones.
     auto = (algo, extractor) == ("a2c", "omg")
     frozen = [] if auto else ["--classifier", "none", "--encoder", "none"]
+    th.set_num_threads(1)  # train sets its --num-threads (2), then gives the caller's count back
     main(
         [
             "--algo",
@@ -98,6 +100,7 @@ def test_smoke_train_save_load_evaluate(algo, extractor, tiny_dataset, tmp_path)
             *(["batch_size:32"] if algo != "a2c" else []),
         ]
     )
+    assert th.get_num_threads() == 1
     run = tmp_path / algo / "AffNav-AffordanceNav-v0_1"
     for name in ("config.yml", "best_model.zip", "evaluations.npz", "final_model.zip"):
         assert (run / name).is_file(), name
