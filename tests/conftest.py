@@ -9,8 +9,8 @@ import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 # Two xdist workers share two cores, and a test's train call runs torch on its --num-threads (2):
-# spinning OpenMP threads would then wait on each other for whole time slices (a 50 s test took
-# 220 s). Passive threads sleep instead. Subprocesses inherit both.
+# spinning OpenMP threads then wait on each other for whole time slices (the suite took 967 s with
+# them, 550 s without). Passive threads sleep instead. Subprocesses inherit both.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 

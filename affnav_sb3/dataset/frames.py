@@ -189,12 +189,12 @@ def render_frames(root: Path, sizes: list[int], workers: int = 1) -> None:
         cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
         records = list(data.scenes.values())
         stages = ProgressLog(f"frame cache {size}px", len(records), log, unit="scene")
-        if workers > 1:
+        todo = [(str(root), size, r["scene"]) for r in records if cache._complete(r) is None]
+        if workers > 1 and todo:
             import multiprocessing as mp
 
             # Each scene is built under its own lock, so this and any other writer share the work.
-            todo = [(str(root), size, r["scene"]) for r in records if not cache._complete(r)]
-            with mp.get_context("spawn").Pool(min(workers, max(len(todo), 1))) as pool:
+            with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
                 for name in tqdm(
                     pool.imap_unordered(_render_scene, todo),
                     total=len(todo),
@@ -204,5 +204,5 @@ def render_frames(root: Path, sizes: list[int], workers: int = 1) -> None:
                     stages.step(name)
         for rec in records:  # renders what is left serially, and verifies every scene once
             cache._load(rec)
-            if workers <= 1:
+            if workers <= 1 or not todo:
                 stages.step(rec["scene"])

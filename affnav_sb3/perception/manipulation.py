@@ -198,7 +198,7 @@ def canonical(value: Any) -> Any:
     values but differently shared strings (one resumed from a checkpoint) had other bytes."""
     if isinstance(value, dict):
         return {canonical(k): canonical(v) for k, v in value.items() if k not in CLOCK_KEYS}
-    if isinstance(value, (list, tuple)):
+    if type(value) in (list, tuple):
         return type(value)(canonical(v) for v in value)
     if isinstance(value, str):
         return sys.intern(value)
