@@ -14,6 +14,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
+#: The fixture's small learned detector (a test that retrains it with these gets its bytes).
+TINY_DETECTOR = ["--backbone", "none", "--train-frames", "96", "--val-frames", "48"]
+TINY_DETECTOR += ["--epochs", "1", "--no-progress", "--num-threads", "2"]
+
+
 def build_tiny(root: Path) -> Path:
     """The tiny dataset with the real collect command, plus a small learned detector: the env's
     default detections are its stored rows (the real command, a few seconds), so that every env
@@ -25,9 +30,7 @@ def build_tiny(root: Path) -> Path:
     collect("tiny", root, workers=2, quiet=True)
     render_frames(root, [64], workers=2)  # what train_detector would render on one core
     train_detector.main(
-        ["--dataset", str(root), "--out", str(root / "detector.pt"), "--backbone", "none"]
-        + ["--train-frames", "96", "--val-frames", "48", "--epochs", "1", "--no-progress"]
-        + ["--num-threads", "2"]
+        ["--dataset", str(root), "--out", str(root / "detector.pt"), *TINY_DETECTOR]
     )
     return root
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY_DETECTOR
 
 from affnav_sb3.atomic import atomic_path, write_atomic
 from affnav_sb3.dataset import store
@@ -109,6 +110,7 @@ WRITER = """
 import sys
 from pathlib import Path
 from affnav_sb3.dataset import store
+from conftest import TINY_DETECTOR
 root, tag, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 errors = 0
 for i in range(n):
@@ -440,8 +442,6 @@ def test_a_yaml_config_cannot_run_code(tmp_path: Path) -> None:
 
 
 # ------------------------------------------- 16: a freshly collected dataset works in gym.make
-CHEAP_DETECTOR = ["--backbone", "none", "--train-frames", "96", "--val-frames", "48"]
-CHEAP_DETECTOR += ["--epochs", "1", "--no-progress", "--num-threads", "2"]
 
 
 def _scenes_only(tiny_dataset: Path, to: Path) -> Path:
@@ -467,7 +467,7 @@ def test_collect_finishes_a_dataset_that_gym_make_reads(tiny_dataset: Path, tmp_
     from affnav_sb3 import collect
 
     root = _scenes_only(tiny_dataset, tmp_path / "d")
-    monkeypatch.setattr(collect, "DETECTOR_FLAGS", CHEAP_DETECTOR)  # the stage, a small net
+    monkeypatch.setattr(collect, "DETECTOR_FLAGS", TINY_DETECTOR)  # the fixture's small net
     collect.main(["--preset", "tiny", "--out", str(root), "--resume", "--workers", "1"])
     # Trained again with the fixture's seed and flags, the detector is the fixture's, bit for bit.
     assert (root / "detector.pt").read_bytes() == (tiny_dataset / "detector.pt").read_bytes()

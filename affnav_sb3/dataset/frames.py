@@ -162,14 +162,23 @@ class CacheBackend:
 _VERIFIED: dict[str, tuple[np.ndarray, ...]] = {}
 
 
-def _render_scene(task: tuple[str, int, str]) -> str:
-    """Pool task: render (or find rendered) one scene's frames; another process verifies them."""
+def _ground_truth_cache(root: Path, size: int, show_progress: bool | None = None):
+    """``(dataset, its CacheBackend)``, frames labelled with ground-truth detections."""
     from affnav_sb3.dataset.detections import detector_for_scene
     from affnav_sb3.dataset.folder import Dataset
 
+    data = Dataset.load(root)
+
+    def detect(rec: dict):
+        return detector_for_scene(rec, data.tools)
+
+    return data, CacheBackend(root, size, detect, show_progress)
+
+
+def _render_scene(task: tuple[str, int, str]) -> str:
+    """Pool task: render (or find rendered) one scene's frames; another process verifies them."""
     root, size, name = task
-    data = Dataset.load(Path(root))
-    cache = CacheBackend(Path(root), size, lambda rec: detector_for_scene(rec, data.tools), False)
+    data, cache = _ground_truth_cache(Path(root), size, show_progress=False)
     cache._build_locked(data.scenes[name])
     return name
 
@@ -181,12 +190,8 @@ def render_frames(root: Path, sizes: list[int], workers: int = 1) -> None:
     :param sizes: frame sides in pixels.
     :param workers: processes rendering scenes in parallel (pybullet renders on one core).
     """
-    from affnav_sb3.dataset.detections import detector_for_scene
-    from affnav_sb3.dataset.folder import Dataset
-
-    data = Dataset.load(root)
     for size in sizes:
-        cache = CacheBackend(root, size, lambda rec: detector_for_scene(rec, data.tools))
+        data, cache = _ground_truth_cache(root, size)
         records = list(data.scenes.values())
         stages = ProgressLog(f"frame cache {size}px", len(records), log, unit="scene")
         todo = [(str(root), size, r["scene"]) for r in records if cache._complete(r) is None]
@@ -202,7 +207,9 @@ def render_frames(root: Path, sizes: list[int], workers: int = 1) -> None:
                     unit="scene",
                 ):
                     stages.step(name)
-        for rec in records:  # renders what is left serially, and verifies every scene once
+        pooled = workers > 1 and bool(todo)
+        # Renders what is left serially, and verifies every scene once.
+        for rec in tqdm(records, desc=f"frames {size}px", unit="scene", disable=pooled):
             cache._load(rec)
-            if workers <= 1 or not todo:
+            if not pooled:
                 stages.step(rec["scene"])
