@@ -110,7 +110,6 @@ WRITER = """
 import sys
 from pathlib import Path
 from affnav_sb3.dataset import store
-from conftest import TINY_DETECTOR
 root, tag, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 errors = 0
 for i in range(n):
