@@ -184,6 +184,10 @@ PROTOCOLS = {
     # other runs made between 1.6M and 2.8M; an equal budget compares the models, a rule their
     # plateaus. Whether each curve ends flat is reported, not used to stop.
     "converged": Protocol("bench", 3, 5_000_000, 100_000, 200, None),
+    # Issue 20: the sample efficiency of wider batches (--n-envs) over the first 1M env steps.
+    # Its runs at 12 envs are the converged runs' first 1M steps: the same training (the
+    # training hash leaves the budget out, and the learning rate is constant).
+    "1m": Protocol("bench", 3, 1_000_000, 100_000, 200, None),
 }
 
 
@@ -234,6 +238,23 @@ def training_hash(
     again."""
     plain = replace(proto, steps=0, stop_when_flat=0.0)
     return config_hash(model, seed, plain, dataset, detector)
+
+
+def median_speed(tb: Path, until: int | None = None) -> float | None:
+    """The median of a run's ``time/env_steps_per_s`` scalars over all its TensorBoard files
+    (a resumed run writes one per stretch); None when it logged none.
+
+    :param until: only the scalars logged up to this env step (None: all)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    values = []
+    for events in sorted(tb.rglob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        acc.Reload()
+        if "time/env_steps_per_s" in acc.Tags()["scalars"]:
+            scalars = acc.Scalars("time/env_steps_per_s")
+            values += [e.value for e in scalars if until is None or e.step <= until]
+    return float(np.median(values)) if values else None
 
 
 def frozen_checkpoints(run_dir: Path) -> dict[str, str]:
@@ -347,6 +368,7 @@ def _run_locked(
         result["frozen_sha256"] = frozen_checkpoints(run_dir)
         evals = np.load(run_dir / "evaluations.npz")
         result["curve"] = {k: evals[k].tolist() for k in evals.files}
+        result["env_steps_per_s"] = median_speed(run_dir / "tb")
         best = run_dir / "best_model.zip"
         result["best_step"] = int(evals["timesteps"][int(np.argmax(evals["success_rate"]))])
         for mode, greedy in (("sampled", False), ("greedy", True)):
@@ -981,6 +1003,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--progress", action="store_true", help="progress bars of each run")
     ap.add_argument("--num-threads", type=int, default=2, help="torch threads of each run")
+    ap.add_argument(
+        "--n-envs", type=int, help="training envs of every run (default: the protocol's, 12)"
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
@@ -1006,9 +1031,11 @@ def main(argv: list[str] | None = None) -> None:
             raise UsageError(f"unknown --detectors {bad}; valid: {', '.join(DETECTORS)}")
         primary = args.detectors[0]
         proto = PROTOCOLS[args.protocol]
+        if args.n_envs is not None:
+            proto = replace(proto, n_envs=args.n_envs)
         seeds = proto.seeds if args.seeds is None else args.seeds
-        if seeds < 1 or args.workers < 1 or args.num_threads < 1:
-            raise UsageError("--seeds, --workers and --num-threads must be >= 1")
+        if min(seeds, args.workers, args.num_threads, proto.n_envs) < 1:
+            raise UsageError("--seeds, --workers, --num-threads and --n-envs must be >= 1")
         if args.out.exists() and not args.out.is_dir():
             raise UsageError(f"--out {args.out} is a file; give a folder for runs/ and tables.md")
         args.out.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from affnav_sb3.experiments import PROTOCOLS, main, run_one, training_hash, write_tables
+from affnav_sb3.experiments import (
+    PROTOCOLS,
+    main,
+    median_speed,
+    run_one,
+    training_hash,
+    write_tables,
+)
 from affnav_sb3.metrics import paired_test
 
 
@@ -61,12 +68,28 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     logs = out / "logs" / "BASELINE_s0"
     (logs / "config_hash").write_text("another\n")
     (out / "runs" / "BASELINE_s0.json").unlink()
-    first = (logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml").stat().st_mtime_ns
-    main([*argv[:-3], "BASELINE"])
-    assert (logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml").stat().st_mtime_ns != first
+    config = logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml"
+    first = config.stat().st_mtime_ns
+    main([*argv[:-3], "BASELINE", "--n-envs", "3"])  # --n-envs: every run's training envs
+    assert config.stat().st_mtime_ns != first and "  n_envs: 3\n" in config.read_text()
     assert (logs / "config_hash").read_text().strip() == training_hash(
-        "BASELINE", 0, PROTOCOLS["smoke"], tiny_dataset
+        "BASELINE", 0, replace(PROTOCOLS["smoke"], n_envs=3), tiny_dataset
     )
+    # Too short to log a speed (every 50 vec steps): recorded as unknown, not as a number.
+    assert json.loads((out / "runs" / "BASELINE_s0.json").read_text())["env_steps_per_s"] is None
+
+
+def test_median_speed_reads_every_stretch_of_a_resumed_run(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    for stretch, values in (("A2C_1", [100.0, 300.0]), ("A2C_2", [200.0, 900.0, 50.0])):
+        with SummaryWriter(tmp_path / "tb" / stretch) as w:
+            for step, v in enumerate(values):
+                w.add_scalar("time/env_steps_per_s", v, step)
+                w.add_scalar("rollout/spl", 7.0, step)
+    assert median_speed(tmp_path / "tb") == 200.0
+    assert median_speed(tmp_path / "tb", until=0) == 150.0
+    assert median_speed(tmp_path / "none") is None
 
 
 def test_paired_test_finds_a_real_difference_and_not_a_null_one():
@@ -164,7 +187,8 @@ def test_write_tables_on_three_hand_made_runs_gives_exact_cells(tmp_path):
         (["--protocol", "huge"], "unknown --protocol 'huge'"),
         (["--tables", "4"], "unknown --tables [4]"),
         (["--models", "DQN"], "unknown --models ['DQN']"),
-        (["--seeds", "0"], "--seeds, --workers and --num-threads must be >= 1"),
+        (["--seeds", "0"], "--seeds, --workers, --num-threads and --n-envs must be >= 1"),
+        (["--n-envs", "0"], "--seeds, --workers, --num-threads and --n-envs must be >= 1"),
         (["--detectors", "yolo"], "unknown --detectors ['yolo']; valid: learned, gt, noisy"),
         (["--out", "FILE"], "--out FILE is a file; give a folder"),
     ],

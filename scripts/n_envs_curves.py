@@ -1,0 +1,162 @@
+"""Val SR against env steps for several ``n_envs`` (issue 20: is a wider batch as sample
+efficient as the 12 envs of the shipped config?).
+
+    python scripts/n_envs_curves.py --model "Ours(ALL)" --steps 1000000 --out results/n_envs \
+        --series 12=results/converged 32=results/n_envs/32 64=results/n_envs/64
+
+Each series is an ``experiments --out`` folder whose runs trained with that many envs (checked
+against the run folder's ``config.yml`` where it exists); the curves are cut at ``--steps``, so
+a converged 5M-step run serves as the first 1M steps of the same training. For every series:
+the val SR (the 200-episode stratified subset, so per-episode SR is the macro SR) at each
+evaluation, mean ± sd over seeds, and the median ``time/env_steps_per_s`` of its runs (from
+the run's JSON, or up to ``--steps`` from its TensorBoard files where the JSON predates it).
+A series is *within the reference's spread* at an evaluation when its seed mean lies between
+the reference's lowest and highest seed; the first series is the reference. Writes
+``n_envs_curves.png`` and ``n_envs_curves.json``, and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from affnav_sb3.atomic import write_atomic
+from affnav_sb3.experiments import DETECTION_READERS, median_speed, run_name
+
+
+def load_series(folder: Path, model: str, n_envs: int, steps: int) -> list[dict]:
+    """The runs of ``model`` in ``folder`` (one per seed), cut at ``steps``.
+
+    :param n_envs: the envs the runs must have trained with (their ``config.yml``, when kept).
+    """
+    detector = "learned" if model in DETECTION_READERS else "gt"
+    runs = []
+    for seed in range(100):
+        name = run_name(model, seed, detector)
+        path = folder / "runs" / f"{name}.json"
+        if not path.is_file():
+            continue
+        config = folder / "logs" / name / "a2c" / "AffNav-AffordanceNav-v0_1" / "config.yml"
+        if config.is_file() and f"\n  n_envs: {n_envs}\n" not in config.read_text():
+            sys.exit(f"error: {config} did not train with {n_envs} envs")
+        run = json.loads(path.read_text())
+        speed = run.get("env_steps_per_s")
+        if speed is None and config.is_file():  # a run written before runs recorded it
+            speed = median_speed(config.parent / "tb", until=steps)
+        t = np.asarray(run["curve"]["timesteps"])
+        keep = t <= steps
+        runs.append(
+            {
+                "seed": seed,
+                "timesteps": t[keep].tolist(),
+                "val_sr": np.asarray(run["curve"]["success_rate"])[keep].tolist(),
+                "env_steps_per_s": speed,
+            }
+        )
+    return runs
+
+
+def on_grid(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluation steps every run reached, and the val SR of each run there (runs × steps).
+    Runs of one series evaluate at the same steps (every ``eval_freq`` rounded to n_envs)."""
+    n = min(len(r["timesteps"]) for r in runs)
+    return np.asarray(runs[0]["timesteps"][:n]), np.asarray([r["val_sr"][:n] for r in runs])
+
+
+def summarise(series: dict[int, list[dict]]) -> dict:
+    """Per series: mean and sd of val SR at each evaluation, its last and best values, the
+    median speed, and (against the first series) where its mean lies within the spread."""
+    ref_n = next(iter(series))
+    ref_t, ref_sr = on_grid(series[ref_n])
+    out = {}
+    for n, runs in series.items():
+        t, sr = on_grid(runs)
+        speeds = [r["env_steps_per_s"] for r in runs if r["env_steps_per_s"]]
+        # Evaluation steps differ by under n_envs (100,000 rounded to whole vec steps): the
+        # reference's value at the evaluation nearest each of this series' steps.
+        near = np.abs(ref_t[None, :] - t[:, None]).argmin(axis=1)
+        mean = sr.mean(axis=0)
+        within = (mean >= ref_sr[:, near].min(axis=0)) & (mean <= ref_sr[:, near].max(axis=0))
+        out[n] = {
+            "seeds": [r["seed"] for r in runs],
+            "timesteps": t.tolist(),
+            "mean": mean.tolist(),
+            "sd": sr.std(axis=0, ddof=1).tolist() if len(runs) > 1 else None,
+            "last": [float(v) for v in sr[:, -1]],
+            "best": [float(v) for v in sr.max(axis=1)],
+            "within_reference_spread": within.tolist(),
+            "median_env_steps_per_s": float(np.median(speeds)) if speeds else None,
+        }
+    return out
+
+
+def plot(summary: dict, model: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for n, s in summary.items():
+        t, m = np.asarray(s["timesteps"]) / 1e6, np.asarray(s["mean"]) * 100
+        ax.plot(t, m, label=f"{n} envs ({len(s['seeds'])} seeds)")
+        if s["sd"] is not None:
+            sd = np.asarray(s["sd"]) * 100
+            ax.fill_between(t, m - sd, m + sd, alpha=0.2)
+    ax.set(xlabel="env steps (M)", ylabel="val SR (%)", title=f"{model}: val SR, mean ± sd")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def table(summary: dict) -> list[str]:
+    lines = [
+        "| n_envs | seeds | val SR at the last evaluation | best val SR | evaluations within "
+        "the first series' spread | median env-steps/s |",
+        "|--:|--:|--:|--:|--:|--:|",
+    ]
+    for n, s in summary.items():
+        last, best = np.asarray(s["last"]) * 100, np.asarray(s["best"]) * 100
+        sd = f" ± {last.std(ddof=1):.1f}" if len(last) > 1 else ""
+        bsd = f" ± {best.std(ddof=1):.1f}" if len(best) > 1 else ""
+        speed = s["median_env_steps_per_s"]
+        lines.append(
+            f"| {n} | {len(s['seeds'])} | {last.mean():.1f}{sd} | {best.mean():.1f}{bsd} | "
+            f"{sum(s['within_reference_spread'])} of {len(s['timesteps'])} | "
+            f"{'–' if speed is None else f'{speed:,.0f}'} |"
+        )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--series", nargs="+", required=True, help="N_ENVS=FOLDER; first: reference")
+    ap.add_argument("--model", default="Ours(ALL)")
+    ap.add_argument("--steps", type=int, default=1_000_000, help="cut every curve here")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    series = {}
+    for item in args.series:
+        n, sep, folder = item.partition("=")
+        if not sep or not n.isdigit() or not Path(folder, "runs").is_dir():
+            sys.exit(f"error: --series {item!r}: give N_ENVS=FOLDER, a folder with runs/")
+        runs = load_series(Path(folder), args.model, int(n), args.steps)
+        if not runs:
+            sys.exit(f"error: no {args.model} run in {folder}/runs")
+        series[int(n)] = runs
+    summary = summarise(series)
+    args.out.mkdir(parents=True, exist_ok=True)
+    plot(summary, args.model, args.out / "n_envs_curves.png")
+    record = {"model": args.model, "steps": args.steps, "series": args.series, "summary": summary}
+    write_atomic(args.out / "n_envs_curves.json", json.dumps(record, indent=1) + "\n")
+    print("\n".join(table(summary)))
+
+
+if __name__ == "__main__":
+    main()
