@@ -44,7 +44,7 @@ from affnav_sb3.models import (
 )
 from affnav_sb3.policies import AffNavPolicy, resolve_dtype
 from affnav_sb3.policy_kwargs import parse_policy_kwargs
-from affnav_sb3.resolve import Resolved, dataset_of, preflight, resolve
+from affnav_sb3.resolve import Resolved, dataset_of, git_commit, preflight, resolve
 from affnav_sb3.rollout import EVAL_ENVS
 from affnav_sb3.run_folder import latest_checkpoint
 from affnav_sb3.spec import (
@@ -336,6 +336,27 @@ def write_config(run: Path, spec: RunSpec, resolved: Resolved, envs: tuple[dict,
     write_atomic(run / "config.yml", yaml.safe_dump(config, sort_keys=True))
 
 
+def record_resume(run: Path, spec: RunSpec, step: int) -> None:
+    """Bring ``config.yml`` up to a resumed stretch: the fields that ``--resume`` may change
+    (:data:`RESUMABLE`: the budget, the stop rule, threads) take the new stretch's values, so
+    the file says how the run was trained; every stretch is listed under ``resumed``, with the
+    fields it changed (from, to) and its commit.
+
+    :param run: the run folder.
+    :param spec: the resumed stretch's spec (already checked by :func:`check_resume`).
+    :param step: the env step it resumes from.
+    """
+    config = yaml.safe_load((run / "config.yml").read_text())
+    new = spec.to_dict()
+    changed = {
+        f: [config["spec"].get(f), new[f]] for f in RESUMABLE if config["spec"].get(f) != new[f]
+    }
+    config["spec"].update({f: to for f, (_, to) in changed.items()})
+    stretch = {"at_step": step, "changed": changed, "git_commit": git_commit()}
+    config["resumed"] = [*config.get("resumed", []), stretch]
+    write_atomic(run / "config.yml", yaml.safe_dump(config, sort_keys=True))
+
+
 def check_resume(run: Path, spec: RunSpec) -> Path:
     """The checkpoint to resume from, after refusing every field of ``spec`` that differs from
     the stored spec (and another dataset), in one line."""
@@ -486,10 +507,12 @@ def _report(run: Path, evaluator: AffNavEvalCallback, dataset: Path) -> None:
 def learn(spec: RunSpec, run: Path, resolved: Resolved, ckpt: Path | None, tb: str, progress: bool):
     """The SB3 loop: envs, model, callbacks, learn, final evaluation and saves."""
     train_kwargs, eval_kwargs = env_kwargs_of(spec, resolved)
-    if ckpt is None:  # a resumed run keeps the config it was started with
+    if ckpt is None:
         write_config(run, spec, resolved, (train_kwargs, eval_kwargs))
     env = make_train_env(spec, train_kwargs)
     model = build_model(spec, env, resolved, tb, ckpt)
+    if ckpt is not None:  # what it was started with, and each stretch's budget and rule
+        record_resume(run, spec, model.num_timesteps)
     if spec.features in TABLE_DTYPES:
         size = env.observation_space["rgb"].shape[-1]
         ext = model.policy.features_extractor

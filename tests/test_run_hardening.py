@@ -268,9 +268,15 @@ def test_resume_names_the_file_that_does_not_parse(damage, message, stopped_run,
 
 def test_resume_continues_with_a_longer_budget(stopped_run, tmp_path, capsys) -> None:
     logs, run, argv = _copy(stopped_run, tmp_path)
-    main([*argv, "-n", "96", "-f", str(logs), "--resume"])
+    main([*argv, "-n", "96", "-f", str(logs), "--resume", "--stop-when-flat", "2"])
     evals = np.load(run / "evaluations.npz")
     assert evals["timesteps"][-1] == 96 and len(list((logs / "a2c").iterdir())) == 1
+    # config.yml says how the run was trained: the new budget and rule, and the stretch.
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["spec"]["n_timesteps"] == 96 and config["spec"]["stop_when_flat"] == 2.0
+    (stretch,) = config["resumed"]
+    assert stretch["at_step"] == 64
+    assert stretch["changed"] == {"n_timesteps": [64, 96], "stop_when_flat": [0.0, 2.0]}
 
 
 def test_resume_finds_its_detector_at_a_new_path_by_sha256(tiny_dataset, tmp_path, capsys):
