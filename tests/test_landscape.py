@@ -16,7 +16,7 @@ import torch as th
 
 from affnav_sb3.dataset import landscape_labels as L
 from affnav_sb3.dataset.episodes import grid_for
-from affnav_sb3.dataset.store import frame_paths
+from affnav_sb3.dataset.store import frame_paths, sha256_file
 from affnav_sb3.perception import landscape as LS
 from affnav_sb3.world.build import build_scene
 
@@ -242,7 +242,7 @@ def test_frozen_encoder_from_classifier(kitchen_set, tmp_path) -> None:
         encoder=path,
         progress=False,
     )
-    assert metrics["frozen_encoder"] and metrics["encoder"] == str(path)
+    assert metrics["frozen_encoder"] and metrics["encoder"] == sha256_file(path)
     for k, v in clf.backbone.state_dict().items():
         assert th.equal(model.encoder.state_dict()[k], v), k
     assert not any(p.requires_grad for p in model.encoder.parameters())
@@ -271,3 +271,20 @@ def test_cli_rejects_bad_input(tiny_dataset, tmp_path) -> None:
     assert run.returncode != 0
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: no dataset at")
+
+
+def test_the_checkpoint_is_the_same_bytes_from_a_dataset_at_another_path(tiny_dataset, tmp_path):
+    """Runs record a frozen network by SHA-256: trained from the same data at another path (a
+    moved dataset, another machine), the landscape checkpoint must be the same file."""
+    from affnav_sb3.perception.train_landscape import main
+
+    alias = tmp_path / "elsewhere"
+    alias.symlink_to(tiny_dataset, target_is_directory=True)
+    small = ["--frames", "8", "--val-frames", "4", "--epochs", "1", "--batch-size", "4", "--quiet"]
+    for root, name in ((tiny_dataset, "a.pt"), (alias, "b.pt")):
+        main(["--dataset", str(root), "--out", str(tmp_path / name), *small])
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
+    payload = th.load(tmp_path / "a.pt", weights_only=True)
+    assert payload["metrics"]["dataset_manifest_sha256"] == sha256_file(
+        tiny_dataset / "manifest.json"
+    )

@@ -39,6 +39,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from affnav_sb3.dataset.store import sha256_file
 from affnav_sb3.perception.manipulation import (
     CPU_WIDTH,
     _plain,
@@ -468,7 +469,8 @@ def train_landscape(
         "n_val": len(vx),
         "epochs": epochs,
         "width": width,
-        "encoder": str(encoder) if encoder is not None else "scratch",
+        # The encoder by content (its SHA-256), not path, so the bytes are machine-independent.
+        "encoder": sha256_file(Path(encoder)) if encoder is not None else "scratch",
         "frozen_encoder": model.frozen_encoder,
         "seconds": time.perf_counter() - start,
     }

@@ -99,6 +99,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from affnav_sb3.dataset import store
     from affnav_sb3.dataset.landscape_labels import INTERACTIONS, sample_landscape
+    from affnav_sb3.dataset.store import sha256_file
     from affnav_sb3.perception.landscape import save_landscape, train_landscape
 
     t0 = time.perf_counter()
@@ -138,7 +139,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     metrics["labels"] = stats
     metrics["label_seconds"] = t_labels
-    metrics["dataset"] = str(args.dataset)
+    # The dataset by content, not path: the checkpoint's bytes (and so its SHA-256, which runs
+    # record) are then the same on every machine that trains it from the same data.
+    metrics["dataset_manifest_sha256"] = sha256_file(args.dataset / "manifest.json")
     metrics["seed"] = args.seed
     metrics["wall_seconds"] = time.perf_counter() - t0
     save_landscape(model, args.out, metrics)
