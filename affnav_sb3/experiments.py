@@ -210,6 +210,16 @@ def run_name(model: str, seed: int, detector: str = "gt") -> str:
     return f"{model.replace('(', '_').replace(')', '')}{det}_s{seed}"
 
 
+def run_folder_of(out: Path, model: str, seed: int, detector: str | None = None) -> Path:
+    """The training folder of a run in an experiments ``--out`` (``train -f``'s first run).
+
+    :param detector: a key of :data:`DETECTORS`; None: the learned detections for the methods
+        that read them (:data:`DETECTION_READERS`), the ground truth for the others."""
+    if detector is None:
+        detector = "learned" if model in DETECTION_READERS else "gt"
+    return out / "logs" / run_name(model, seed, detector) / "a2c" / "AffNav-AffordanceNav-v0_1"
+
+
 def config_hash(model: str, seed: int, proto: Protocol, dataset: Path, detector: str = "gt") -> str:
     """What a finished run must match to be skipped."""
     from affnav_sb3.models import dataset_identity
@@ -340,8 +350,8 @@ def _run_locked(
         from affnav_sb3.spec import spec_differences, stored_spec  # torch: see run_spec
         from affnav_sb3.train import latest_checkpoint, run
 
-        logs = out / "logs" / name
-        run_dir = logs / "a2c" / "AffNav-AffordanceNav-v0_1"
+        run_dir = run_folder_of(out, model, seed, detector)
+        logs = run_dir.parents[1]
         changes = FIDELITY[model][1] if model in FIDELITY else None
         spec = proto.run_spec(extractor, seed, dataset, DETECTORS[detector], threads, changes)
         stamp = logs / "config_hash"
@@ -368,6 +378,7 @@ def _run_locked(
         result["frozen_sha256"] = frozen_checkpoints(run_dir)
         evals = np.load(run_dir / "evaluations.npz")
         result["curve"] = {k: evals[k].tolist() for k in evals.files}
+        result["n_envs"] = spec.n_envs
         result["env_steps_per_s"] = median_speed(run_dir / "tb")
         best = run_dir / "best_model.zip"
         result["best_step"] = int(evals["timesteps"][int(np.argmax(evals["success_rate"]))])
@@ -1004,7 +1015,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--progress", action="store_true", help="progress bars of each run")
     ap.add_argument("--num-threads", type=int, default=2, help="torch threads of each run")
     ap.add_argument(
-        "--n-envs", type=int, help="training envs of every run (default: the protocol's, 12)"
+        "--n-envs",
+        type=int,
+        help="training envs of every run (default: the protocol's; give --report the same)",
     )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -1106,7 +1119,8 @@ def main(argv: list[str] | None = None) -> None:
             if d == primary or m not in DETECTION_READERS
         }
         cmd = (
-            f"--protocol {args.protocol}, {proto.steps} steps per run, dataset {dataset.name}, "
+            f"--protocol {args.protocol}, {proto.steps} steps and {proto.n_envs} envs per run, "
+            f"dataset {dataset.name}, "
             f"detections of {' and '.join(m for m in DETECTION_READERS if m not in FIDELITY)}: "
             f"{primary}"
         )
@@ -1126,10 +1140,8 @@ def main(argv: list[str] | None = None) -> None:
             zips = {
                 m: None
                 if extractor_of(m) is None
-                else args.out
-                / "logs"
-                / run_name(m, 0, primary if m in DETECTION_READERS else "gt")
-                / "a2c/AffNav-AffordanceNav-v0_1/best_model.zip"
+                else run_folder_of(args.out, m, 0, primary if m in DETECTION_READERS else "gt")
+                / "best_model.zip"
                 for m in models
             }
             figures = [p.name for p in write_fig5(args.out, results)]

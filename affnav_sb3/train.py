@@ -337,20 +337,21 @@ def write_config(run: Path, spec: RunSpec, resolved: Resolved, envs: tuple[dict,
 
 
 def record_resume(run: Path, spec: RunSpec, step: int) -> None:
-    """Bring ``config.yml`` up to a resumed stretch: the fields that ``--resume`` may change
-    (:data:`RESUMABLE`: the budget, the stop rule, threads) take the new stretch's values, so
-    the file says how the run was trained; every stretch is listed under ``resumed``, with the
-    fields it changed (from, to) and its commit.
+    """Bring ``config.yml`` up to a resumed stretch that trains: the fields that ``--resume`` may
+    change (:data:`RESUMABLE`: the budget, the stop rule, threads) take the stretch's values, so
+    the file says how the run was trained, and the stretch is listed under ``resumed`` with
+    the fields it changed (from, to) and its commit. A resume with a budget already reached
+    (one that only evaluates) trains nothing and changes nothing.
 
     :param run: the run folder.
     :param spec: the resumed stretch's spec (already checked by :func:`check_resume`).
     :param step: the env step it resumes from.
     """
+    if spec.n_timesteps <= step:
+        return
     config = yaml.safe_load((run / "config.yml").read_text())
-    new = spec.to_dict()
-    changed = {
-        f: [config["spec"].get(f), new[f]] for f in RESUMABLE if config["spec"].get(f) != new[f]
-    }
+    old, new = stored_spec(run / "config.yml").to_dict(), spec.to_dict()
+    changed = {f: [old[f], new[f]] for f in RESUMABLE if old[f] != new[f]}
     config["spec"].update({f: to for f, (_, to) in changed.items()})
     stretch = {"at_step": step, "changed": changed, "git_commit": git_commit()}
     config["resumed"] = [*config.get("resumed", []), stretch]

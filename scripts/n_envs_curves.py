@@ -5,13 +5,13 @@ efficient as the 12 envs of the shipped config?).
         --series 12=results/converged 32=results/n_envs/32 64=results/n_envs/64
 
 Each series is an ``experiments --out`` folder whose runs trained with that many envs (checked
-against the run folder's ``config.yml`` where it exists); the curves are cut at ``--steps``, so
+against the run's JSON, or its ``config.yml``); the curves are cut at ``--steps``, so
 a converged 5M-step run serves as the first 1M steps of the same training. For every series:
 the val SR (the 200-episode stratified subset, so per-episode SR is the macro SR) at each
-evaluation, mean ± sd over seeds, and the median ``time/env_steps_per_s`` of its runs (from
-the run's JSON, or up to ``--steps`` from its TensorBoard files where the JSON predates it).
-A series is *within the reference's spread* at an evaluation when its seed mean lies between
-the reference's lowest and highest seed; the first series is the reference. Writes
+evaluation, mean ± sd over seeds, and the median ``time/env_steps_per_s`` of its runs (up to
+``--steps``, from their TensorBoard files where kept, else the run's own). A series is
+*within the reference's spread* at an evaluation when its seed mean lies between the
+reference's lowest and highest seed at the same step; the first series is the reference. Writes
 ``n_envs_curves.png`` and ``n_envs_curves.json``, and prints a Markdown table.
 """
 
@@ -23,30 +23,38 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from affnav_sb3.atomic import write_atomic
-from affnav_sb3.experiments import DETECTION_READERS, median_speed, run_name
+from affnav_sb3.experiments import DETECTION_READERS, median_speed, run_folder_of, run_name
 
 
 def load_series(folder: Path, model: str, n_envs: int, steps: int) -> list[dict]:
     """The runs of ``model`` in ``folder`` (one per seed), cut at ``steps``.
 
-    :param n_envs: the envs the runs must have trained with (their ``config.yml``, when kept).
+    :param n_envs: the envs the runs must have trained with (the run's JSON, or its
+        ``config.yml`` for runs written before the JSON recorded it).
     """
     detector = "learned" if model in DETECTION_READERS else "gt"
     runs = []
     for seed in range(100):
-        name = run_name(model, seed, detector)
-        path = folder / "runs" / f"{name}.json"
+        path = folder / "runs" / f"{run_name(model, seed, detector)}.json"
         if not path.is_file():
             continue
-        config = folder / "logs" / name / "a2c" / "AffNav-AffordanceNav-v0_1" / "config.yml"
-        if config.is_file() and f"\n  n_envs: {n_envs}\n" not in config.read_text():
-            sys.exit(f"error: {config} did not train with {n_envs} envs")
         run = json.loads(path.read_text())
-        speed = run.get("env_steps_per_s")
-        if speed is None and config.is_file():  # a run written before runs recorded it
-            speed = median_speed(config.parent / "tb", until=steps)
+        run_dir = run_folder_of(folder, model, seed, detector)
+        trained = run.get("n_envs")
+        if trained is None and (run_dir / "config.yml").is_file():
+            trained = yaml.safe_load((run_dir / "config.yml").read_text())["spec"]["n_envs"]
+        if trained is None:
+            print(
+                f"warning: {path}: its n_envs is not recorded; taken as {n_envs}", file=sys.stderr
+            )
+        elif trained != n_envs:
+            sys.exit(f"error: {path} trained with {trained} envs, not {n_envs}")
+        # The speed over the same stretch as the curve: a longer run's TensorBoard files up to
+        # --steps, else the run's own median.
+        speed = median_speed(run_dir / "tb", until=steps) if (run_dir / "tb").is_dir() else None
         t = np.asarray(run["curve"]["timesteps"])
         keep = t <= steps
         runs.append(
@@ -54,7 +62,7 @@ def load_series(folder: Path, model: str, n_envs: int, steps: int) -> list[dict]
                 "seed": seed,
                 "timesteps": t[keep].tolist(),
                 "val_sr": np.asarray(run["curve"]["success_rate"])[keep].tolist(),
-                "env_steps_per_s": speed,
+                "env_steps_per_s": speed if speed is not None else run.get("env_steps_per_s"),
             }
         )
     return runs
@@ -67,20 +75,29 @@ def on_grid(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(runs[0]["timesteps"][:n]), np.asarray([r["val_sr"][:n] for r in runs])
 
 
+#: Evaluations of two series count as the same one when their steps differ by at most this
+#: share: 100,000 steps rounded down to whole vec steps drift apart by n_envs per evaluation.
+SAME_STEP = 0.01
+
+
 def summarise(series: dict[int, list[dict]]) -> dict:
     """Per series: mean and sd of val SR at each evaluation, its last and best values, the
-    median speed, and (against the first series) where its mean lies within the spread."""
-    ref_n = next(iter(series))
-    ref_t, ref_sr = on_grid(series[ref_n])
+    median speed, and, against the first series, whether its mean lies within the reference's
+    seed spread at each evaluation (None where the reference has no evaluation at that step,
+    or fewer than 2 seeds)."""
+    ref_t, ref_sr = on_grid(next(iter(series.values())))
     out = {}
     for n, runs in series.items():
         t, sr = on_grid(runs)
-        speeds = [r["env_steps_per_s"] for r in runs if r["env_steps_per_s"]]
-        # Evaluation steps differ by under n_envs (100,000 rounded to whole vec steps): the
-        # reference's value at the evaluation nearest each of this series' steps.
-        near = np.abs(ref_t[None, :] - t[:, None]).argmin(axis=1)
         mean = sr.mean(axis=0)
-        within = (mean >= ref_sr[:, near].min(axis=0)) & (mean <= ref_sr[:, near].max(axis=0))
+        near = np.abs(ref_t[None, :] - t[:, None]).argmin(axis=1)
+        lo, hi = ref_sr[:, near].min(axis=0), ref_sr[:, near].max(axis=0)
+        same = np.abs(ref_t[near] - t) <= SAME_STEP * t
+        within = [
+            bool(lo[i] <= mean[i] <= hi[i]) if same[i] and len(ref_sr) > 1 else None
+            for i in range(len(t))
+        ]
+        speeds = [r["env_steps_per_s"] for r in runs if r["env_steps_per_s"]]
         out[n] = {
             "seeds": [r["seed"] for r in runs],
             "timesteps": t.tolist(),
@@ -88,7 +105,7 @@ def summarise(series: dict[int, list[dict]]) -> dict:
             "sd": sr.std(axis=0, ddof=1).tolist() if len(runs) > 1 else None,
             "last": [float(v) for v in sr[:, -1]],
             "best": [float(v) for v in sr.max(axis=1)],
-            "within_reference_spread": within.tolist(),
+            "within_reference_spread": within,
             "median_env_steps_per_s": float(np.median(speeds)) if speeds else None,
         }
     return out
@@ -121,17 +138,22 @@ def table(summary: dict) -> list[str]:
         "the first series' spread | median env-steps/s |",
         "|--:|--:|--:|--:|--:|--:|",
     ]
-    for n, s in summary.items():
+    for i, (n, s) in enumerate(summary.items()):
         last, best = np.asarray(s["last"]) * 100, np.asarray(s["best"]) * 100
         sd = f" ± {last.std(ddof=1):.1f}" if len(last) > 1 else ""
         bsd = f" ± {best.std(ddof=1):.1f}" if len(best) > 1 else ""
         speed = s["median_env_steps_per_s"]
         lines.append(
             f"| {n} | {len(s['seeds'])} | {last.mean():.1f}{sd} | {best.mean():.1f}{bsd} | "
-            f"{sum(s['within_reference_spread'])} of {len(s['timesteps'])} | "
+            f"{_within(s['within_reference_spread']) if i else 'the reference'} | "
             f"{'–' if speed is None else f'{speed:,.0f}'} |"
         )
     return lines
+
+
+def _within(flags: list[bool | None]) -> str:
+    compared = [f for f in flags if f is not None]
+    return f"{sum(compared)} of {len(compared)}" if compared else "–"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -146,6 +168,8 @@ def main(argv: list[str] | None = None) -> None:
         n, sep, folder = item.partition("=")
         if not sep or not n.isdigit() or not Path(folder, "runs").is_dir():
             sys.exit(f"error: --series {item!r}: give N_ENVS=FOLDER, a folder with runs/")
+        if int(n) in series:
+            sys.exit(f"error: --series {item!r}: {n} envs given twice")
         runs = load_series(Path(folder), args.model, int(n), args.steps)
         if not runs:
             sys.exit(f"error: no {args.model} run in {folder}/runs")

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from affnav_sb3.evaluate import ModelAgent, evaluate
-from affnav_sb3.experiments import DETECTION_READERS, run_name
+from affnav_sb3.experiments import DETECTION_READERS, run_folder_of, run_name
 from affnav_sb3.failures import manipulation_of, plot_map, plot_outcomes, shares
 from affnav_sb3.metrics import record_from_info
 
@@ -77,9 +77,7 @@ def main() -> None:
     tests, summary = {}, {}
     for model in args.models:
         name = run_name(model, args.seed, "learned" if model in DETECTION_READERS else "gt")
-        zip_path = (
-            args.runs / "logs" / name / "a2c" / "AffNav-AffordanceNav-v0_1" / "best_model.zip"
-        )
+        zip_path = run_folder_of(args.runs, model, args.seed) / "best_model.zip"
         run = json.loads((args.runs / "runs" / f"{name}.json").read_text())
         records = run["test_sampled"]
         if not all("stopped_by" in r for r in records):  # a run from before the end fields

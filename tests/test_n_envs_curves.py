@@ -10,6 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
+
+from affnav_sb3.spec import make_spec
 
 REPO = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("n_envs_curves", REPO / "scripts/n_envs_curves.py")
@@ -17,41 +20,66 @@ n_envs_curves = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(n_envs_curves)
 
 
-def _runs(folder: Path, n_envs: int, curves: list[list[float]], speed: float | None) -> Path:
+def _runs(
+    folder: Path, n_envs: int, curves: list[list[float]], every: int = 100_000, record: bool = True
+) -> Path:
+    """Run JSONs evaluated every ``every`` steps rounded down to whole vec steps, as train
+    does; ``record``: the JSON holds its n_envs (else only config.yml says it)."""
     for seed, sr in enumerate(curves):
         name = f"Ours_ALL_learned_s{seed}"
-        steps = [(i + 1) * (100_000 // n_envs) * n_envs for i in range(len(sr))]
-        run = {"curve": {"timesteps": steps, "success_rate": sr}, "env_steps_per_s": speed}
+        steps = [(i + 1) * (every // n_envs) * n_envs for i in range(len(sr))]
+        run = {"curve": {"timesteps": steps, "success_rate": sr}, "env_steps_per_s": 1500.0}
+        run |= {"n_envs": n_envs} if record else {}
         (folder / "runs").mkdir(parents=True, exist_ok=True)
         (folder / "runs" / f"{name}.json").write_text(json.dumps(run))
-        config = folder / "logs" / name / "a2c" / "AffNav-AffordanceNav-v0_1" / "config.yml"
-        config.parent.mkdir(parents=True, exist_ok=True)
-        config.write_text(f"spec:\n  algo: a2c\n  n_envs: {n_envs}\n  seed: {seed}\n")
     return folder
 
 
 def test_curves_are_cut_and_set_against_the_reference_spread(tmp_path: Path) -> None:
     # The reference: 3 seeds, 3 evaluations, the last beyond --steps (a longer run).
-    ref = _runs(tmp_path / "12", 12, [[0.1, 0.3, 0.9], [0.2, 0.4, 0.9], [0.3, 0.5, 0.9]], None)
-    # Mean 0.25 (within 0.1-0.3), then 0.7 (above 0.3-0.5).
-    wide = _runs(tmp_path / "64", 64, [[0.2, 0.6], [0.3, 0.8]], 1500.0)
+    ref = _runs(tmp_path / "12", 12, [[0.1, 0.3, 0.9], [0.2, 0.4, 0.9], [0.3, 0.5, 0.9]])
+    # Mean 0.25 (within 0.1-0.3), then 0.7 (above 0.3-0.5); its steps drift from the
+    # reference's (99,968 against 99,996) and still count as the same evaluations.
+    wide = _runs(tmp_path / "64", 64, [[0.2, 0.6], [0.3, 0.8]])
+    # Every 50k steps: only its 100k and 200k evaluations have a reference to compare with.
+    often = _runs(tmp_path / "32", 32, [[0.9, 0.2, 0.9, 0.4], [0.9, 0.2, 0.9, 0.4]], 50_000)
     out = tmp_path / "out"
-    argv = ["--series", f"12={ref}", f"64={wide}", "--steps", "200000", "--out", str(out)]
-    n_envs_curves.main(argv)
+    series = [f"12={ref}", f"64={wide}", f"32={often}"]
+    n_envs_curves.main(["--series", *series, "--steps", "200000", "--out", str(out)])
     summary = json.loads((out / "n_envs_curves.json").read_text())["summary"]
     assert summary["12"]["timesteps"] == [99_996, 199_992]  # cut at 200k
-    assert summary["12"]["within_reference_spread"] == [True, True]
+    assert summary["64"]["timesteps"] == [99_968, 199_936]
     assert summary["64"]["within_reference_spread"] == [True, False]
+    assert summary["32"]["within_reference_spread"] == [None, True, None, True]
     assert summary["64"]["mean"] == pytest.approx([0.25, 0.7])
     assert summary["64"]["best"] == pytest.approx([0.6, 0.8])
     assert summary["64"]["median_env_steps_per_s"] == 1500.0
-    assert summary["12"]["median_env_steps_per_s"] is None  # no speed, no TensorBoard files
     assert (out / "n_envs_curves.png").stat().st_size > 0
+    # One reference seed has no spread: nothing is compared.
+    one = _runs(tmp_path / "one", 12, [[0.2, 0.4]])
+    n_envs_curves.main(["--series", f"12={one}", f"64={wide}", "--out", str(out)])
+    summary = json.loads((out / "n_envs_curves.json").read_text())["summary"]
+    assert summary["64"]["within_reference_spread"] == [None, None]
 
 
-def test_a_series_of_other_envs_is_one_line(tmp_path: Path) -> None:
-    folder = _runs(tmp_path / "32", 12, [[0.1]], None)
-    cmd = [sys.executable, str(REPO / "scripts/n_envs_curves.py"), "--series", f"32={folder}"]
-    p = subprocess.run([*cmd, "--out", str(tmp_path / "o")], capture_output=True, text=True)
-    assert p.returncode == 1 and p.stderr.strip().endswith("did not train with 32 envs")
-    assert p.stderr.count("\n") == 1
+def _error(argv: list[str]) -> str:
+    cmd = [sys.executable, str(REPO / "scripts/n_envs_curves.py"), *argv]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    assert p.returncode == 1 and p.stderr.count("\n") == 1, p.stderr
+    return p.stderr.strip()
+
+
+def test_bad_series_are_one_line(tmp_path: Path) -> None:
+    out = ["--out", str(tmp_path / "o")]
+    wrong = _runs(tmp_path / "32", 12, [[0.1]])
+    assert _error(["--series", f"32={wrong}", *out]).endswith("trained with 12 envs, not 32")
+    # A run JSON without its n_envs is checked against its config.yml.
+    old = _runs(tmp_path / "old", 12, [[0.1]], record=False)
+    config = old / "logs/Ours_ALL_learned_s0/a2c/AffNav-AffordanceNav-v0_1/config.yml"
+    config.parent.mkdir(parents=True)
+    spec = make_spec(algo="a2c", n_envs=12, dataset=str(tmp_path))
+    config.write_text(yaml.safe_dump({"spec": spec.to_dict()}))
+    assert _error(["--series", f"64={old}", *out]).endswith("trained with 12 envs, not 64")
+    message = _error(["--series", f"12={old}", f"12={wrong}", *out])
+    assert message.endswith("12 envs given twice")
+    assert "a folder with runs/" in _error(["--series", str(old), *out])

@@ -277,6 +277,9 @@ def test_resume_continues_with_a_longer_budget(stopped_run, tmp_path, capsys) ->
     (stretch,) = config["resumed"]
     assert stretch["at_step"] == 64
     assert stretch["changed"] == {"n_timesteps": [64, 96], "stop_when_flat": [0.0, 2.0]}
+    before = (run / "config.yml").read_bytes()
+    main([*argv, "-f", str(logs), "--resume"])  # -n 64, already reached: trains nothing
+    assert (run / "config.yml").read_bytes() == before
 
 
 def test_resume_finds_its_detector_at_a_new_path_by_sha256(tiny_dataset, tmp_path, capsys):

@@ -39,11 +39,11 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from affnav_sb3.dataset.store import sha256_file
 from affnav_sb3.perception.manipulation import (
     CPU_WIDTH,
     _plain,
     average_precision,
+    checkpoint_sha256,
     read_checkpoint,
     save_atomic,
 )
@@ -470,7 +470,7 @@ def train_landscape(
         "epochs": epochs,
         "width": width,
         # The encoder by content (its SHA-256), not path, so the bytes are machine-independent.
-        "encoder": sha256_file(Path(encoder)) if encoder is not None else "scratch",
+        "encoder": checkpoint_sha256(encoder) if encoder is not None else "scratch",
         "frozen_encoder": model.frozen_encoder,
         "seconds": time.perf_counter() - start,
     }
