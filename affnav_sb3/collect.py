@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from affnav_sb3.configs import frozen_budget
 from affnav_sb3.dataset import store
 from affnav_sb3.dataset.affordances import candidate_affordances
 from affnav_sb3.dataset.episodes import EPISODES_VERSION, composition, fixed_episodes
@@ -350,8 +351,8 @@ def collect(
     return summary
 
 
-#: Extra ``train_detector`` flags of the detector stage (the tests make it small; ``--backbone``
-#: among them skips the encoder).
+#: Extra ``train_detector`` flags of the detector stage, after the preset's budget
+#: (``configs/frozen_budgets.yml``); ``--backbone`` among either skips the encoder.
 DETECTOR_FLAGS: list[str] = []
 #: The generic encoder's checkpoint in a dataset: the detector's backbone, as ``train`` names it.
 ENCODER_CHECKPOINT = "visual_encoder.pt"
@@ -377,14 +378,16 @@ def train_dataset_detector(out: Path, progress: bool = True) -> Path:
     out = Path(out).expanduser()
     flags = [] if progress else ["--no-progress"]
     ckpt = out / CHECKPOINT
-    argv = ["--dataset", str(out), "--out", str(ckpt), *DETECTOR_FLAGS]
-    if "--backbone" not in DETECTOR_FLAGS:
+    budget = [*frozen_budget("detector", out), *DETECTOR_FLAGS]
+    argv = ["--dataset", str(out), "--out", str(ckpt), *budget]
+    if "--backbone" not in budget:
         enc = out / ENCODER_CHECKPOINT
         with open(enc.with_suffix(".lock"), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # the lock train takes: each network trains once
             if not enc.is_file():
                 log.info("collect: training the generic encoder (the detector's backbone)")
-                train_encoder.main(["--dataset", str(out), "--out", str(enc), *flags])
+                enc_budget = frozen_budget("encoder", out)  # what train's auto would give
+                train_encoder.main(["--dataset", str(out), "--out", str(enc), *enc_budget, *flags])
         argv += ["--backbone", str(enc.resolve())]
     with open(ckpt.with_name(ckpt.name + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

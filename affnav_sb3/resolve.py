@@ -17,18 +17,16 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
-import json
 import logging
 import subprocess
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import torch as th
-import yaml
 
 import affnav_sb3
 from affnav_sb3.collect import default_dataset
+from affnav_sb3.configs import frozen_budget
 from affnav_sb3.dataset.learned_detections import checkpoint_sha, detections_dir
 from affnav_sb3.envs.affordance_nav import CHECKPOINT as DETECTOR_FILE
 from affnav_sb3.envs.affordance_nav import detector_kwargs
@@ -41,7 +39,6 @@ from affnav_sb3.spec import EXTRACTORS, RunSpec
 log = logging.getLogger(__name__)
 
 #: Per-preset training flags of the networks that ``auto`` trains (data, with its reasons).
-BUDGETS = "frozen_budgets.yml"
 #: Checkpoints that ``auto`` trains once per dataset.
 FROZEN_FILES = {
     "classifier": "manipulation_classifier.pt",
@@ -138,18 +135,10 @@ def preflight(spec: RunSpec) -> None:
 
 
 # -------------------------------------------------------------------------- frozen networks
-def auto_budget(which: str, dataset: Path) -> list[str]:
-    """The trainer flags that ``auto`` gives the ``which`` network of ``dataset``'s preset
-    (``configs/frozen_budgets.yml``; none: the trainer's defaults)."""
-    preset = json.loads((Path(dataset) / "manifest.json").read_text()).get("preset")
-    budgets = yaml.safe_load(resources.files("affnav_sb3.configs").joinpath(BUDGETS).read_text())
-    return [str(flag) for flag in budgets.get(preset, {}).get(which, [])]
-
-
 def _train_network(which: str, dataset: Path, path: Path, progress: bool) -> None:
     from affnav_sb3.perception import train_encoder, train_landscape, train_manipulation
 
-    budget = auto_budget(which, dataset)
+    budget = frozen_budget(which, dataset)
     log.info("training the %s once for %s -> %s %s", which, dataset, path, " ".join(budget))
     if which == "landscape":
         flags = [] if progress else ["--quiet"]

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from affnav_sb3.configs import preset_budget
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 # Two xdist workers share two cores, and a test's train call runs torch on its --num-threads (2):
 # spinning OpenMP threads then wait on each other for whole time slices (the suite took 967 s with
@@ -15,8 +17,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 #: The fixture's small learned detector (a test that retrains it with these gets its bytes).
-TINY_DETECTOR = ["--backbone", "none", "--train-frames", "96", "--val-frames", "48"]
-TINY_DETECTOR += ["--epochs", "1", "--no-progress", "--num-threads", "2"]
+TINY_DETECTOR = [*preset_budget("tiny", "detector"), "--no-progress", "--num-threads", "2"]
 
 
 def build_tiny(root: Path) -> Path:

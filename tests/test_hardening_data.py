@@ -466,7 +466,9 @@ def test_collect_finishes_a_dataset_that_gym_make_reads(tiny_dataset: Path, tmp_
     from affnav_sb3 import collect
 
     root = _scenes_only(tiny_dataset, tmp_path / "d")
-    monkeypatch.setattr(collect, "DETECTOR_FLAGS", TINY_DETECTOR)  # the fixture's small net
+    # The preset's budget (frozen_budgets.yml) is the fixture's; the fixture's threads too.
+    monkeypatch.setattr(collect, "DETECTOR_FLAGS", TINY_DETECTOR[-2:])
+    assert TINY_DETECTOR[-2:] == ["--num-threads", "2"]
     collect.main(["--preset", "tiny", "--out", str(root), "--resume", "--workers", "1"])
     # Trained again with the fixture's seed and flags, the detector is the fixture's, bit for bit.
     assert (root / "detector.pt").read_bytes() == (tiny_dataset / "detector.pt").read_bytes()

@@ -359,13 +359,20 @@ def test_a_models_detector_is_found_by_its_sha256_in_a_moved_dataset(tmp_path: P
         ("tiny", "classifier", ["--epochs", "1", "--train-frames", "960", "--val-frames", "240"]),
         ("tiny", "encoder", ["--epochs", "1", "--train-frames", "960", "--val-frames", "240"]),
         ("tiny", "landscape", ["--epochs", "1", "--frames", "480", "--val-frames", "120"]),
+        (
+            "tiny",
+            "detector",
+            ["--backbone", "none", "--train-frames", "96", "--val-frames", "48"]
+            + ["--epochs", "1"],
+        ),
         # Every other preset trains on the trainers' defaults, as its committed networks were.
         *((p, w, []) for p in ("small", "bench", "full") for w in ("classifier", "encoder")),
         ("bench", "landscape", []),
+        ("bench", "detector", []),
     ],
 )
 def test_auto_budget_is_the_presets_entry(preset, which, flags, tmp_path: Path) -> None:
-    from affnav_sb3.resolve import auto_budget
+    from affnav_sb3.configs import frozen_budget
 
     (tmp_path / "manifest.json").write_text(json.dumps({"preset": preset}))
-    assert auto_budget(which, tmp_path) == flags
+    assert frozen_budget(which, tmp_path) == flags
