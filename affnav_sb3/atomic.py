@@ -18,6 +18,7 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 def umask() -> int:
@@ -89,6 +90,18 @@ def write_atomic(path: str | os.PathLike[str], text: str) -> None:
     """
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 120) -> None:
+    """Save a matplotlib figure to ``path`` atomically (its format from the file's suffix), so
+    that a killed report never leaves a truncated PNG where the last good one was.
+
+    :param fig: a ``matplotlib.figure.Figure``.
+    :param path: the image file; its folder is created.
+    :param dpi: its resolution.
+    """
+    with atomic_path(path, Path(path).suffix) as tmp:
+        fig.savefig(tmp, dpi=dpi)
 
 
 @contextmanager

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from affnav_sb3.atomic import build_lock
+from affnav_sb3.atomic import build_lock, save_figure
 from affnav_sb3.dataset.store import write_atomic
 from affnav_sb3.metrics import (
     END_FIELDS,
@@ -720,7 +720,7 @@ def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
         ax.legend(fontsize=7)
         fig.tight_layout()
         paths.append(out / f"fig5a{suffix}.png")
-        fig.savefig(paths[-1], dpi=120)
+        save_figure(fig, paths[-1], dpi=120)
         plt.close(fig)
         fig, ax = plt.subplots(figsize=(6, 4))
         for man in MANIPULATIONS:
@@ -730,7 +730,7 @@ def write_fig5(out: Path, results: dict[str, list[dict]]) -> list[Path]:
             ax.legend(fontsize=7)
         fig.tight_layout()
         paths.append(out / f"fig5b{suffix}.png")
-        fig.savefig(paths[-1], dpi=120)
+        save_figure(fig, paths[-1], dpi=120)
         plt.close(fig)
     return paths
 
@@ -832,7 +832,7 @@ def write_fig6(out: Path, dataset: Path, models: dict[str, Path | None], seed: i
         env.close()
     fig.suptitle(f"Fig. 6: 'heat bread', test episode {k} (yellow: target places)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 

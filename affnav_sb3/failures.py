@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from affnav_sb3.atomic import save_figure
 from affnav_sb3.metrics import END_FIELDS, MANIPULATIONS
 
 OUTCOMES = ("success", "Done elsewhere", "step limit")
@@ -120,7 +121,7 @@ def plot_outcomes(by_model: dict[str, list[dict]], out: Path) -> Path:
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    save_figure(fig, out, dpi=120)
     plt.close(fig)
     return out
 
@@ -180,7 +181,7 @@ def plot_map(records: list[dict], manipulation: str, dataset: Path, out: Path) -
     axes[0][0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"Where failed {manipulation} test episodes stop", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    save_figure(fig, out, dpi=120)
     plt.close(fig)
     return out
 

@@ -19,6 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
 
+from affnav_sb3.atomic import save_figure
+
 
 def learning_curve(
     run: Path, out: Path, references: dict[str, float] | None = None, title: str | None = None
@@ -40,8 +42,7 @@ def learning_curve(
     ax.legend(fontsize=8)
     ax.set_title(title or f"Val success vs env steps ({Path(run).name})")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130)
+    save_figure(fig, out, dpi=130)
     plt.close(fig)
     return out
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from affnav_sb3.atomic import write_atomic
+from affnav_sb3.atomic import save_figure, write_atomic
 from affnav_sb3.experiments import DETECTION_READERS, median_speed, run_folder_of, run_name
 
 
@@ -128,7 +128,7 @@ def plot(summary: dict, model: str, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -105,6 +105,32 @@ def test_atomic_writes_respect_the_umask(tmp_path: Path, mask: int) -> None:
     assert store.scene_complete(tmp_path, "FloorPlan1_0")
 
 
+def test_a_figure_that_fails_to_save_keeps_the_last_good_one(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from affnav_sb3.atomic import save_figure, temporaries
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    path = tmp_path / "figs" / "curve.png"
+    save_figure(fig, path)
+    plt.close(fig)
+    good = path.read_bytes()
+    assert good.startswith(b"\x89PNG")
+
+    class KilledMidWrite:  # a report killed after writing part of its image
+        def savefig(self, target, dpi):
+            Path(target).write_bytes(good[:100])
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(KilledMidWrite(), path)
+    assert path.read_bytes() == good and not temporaries(path)
+
+
 # --------------------------------------------------------- 14: parallel writers of one scene
 WRITER = """
 import sys
