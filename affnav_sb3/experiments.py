@@ -49,7 +49,7 @@ from affnav_sb3.metrics import (
     is_flat,
     summarize,
 )
-from affnav_sb3.models import UsageError
+from affnav_sb3.models import ALGOS, UsageError
 from affnav_sb3.rollout import EVAL_ENVS
 
 if TYPE_CHECKING:
@@ -120,6 +120,7 @@ class Protocol:
     features: str = "table"  # --features: offline tables (the speed) or live
     eval_envs: int = EVAL_ENVS  # test envs stepped together (sampled results depend on it)
     stop_when_flat: float = 0.0  # SR points (affnav_sb3.metrics.is_flat); 0: all the steps
+    algo: str = "a2c"  # the learner (A2C stands in for the paper's A3C; PPO: --algo ppo)
 
     def run_spec(
         self,
@@ -130,7 +131,7 @@ class Protocol:
         threads: int = 2,
         changes: dict[str, Any] | None = None,
     ) -> RunSpec:
-        """The training spec of one run: A2C with the shipped settings and this budget.
+        """The training spec of one run: the learner's shipped settings and this budget.
 
         :param extractor: ``--extractor`` (a value of :data:`MODELS`).
         :param detector: ``--detector`` (a value of :data:`DETECTORS`).
@@ -144,7 +145,7 @@ class Protocol:
         from affnav_sb3.spec import make_spec
 
         return make_spec(
-            algo="a2c",
+            algo=self.algo,
             params=params,
             n_envs=self.n_envs,
             n_timesteps=self.steps,
@@ -210,14 +211,17 @@ def run_name(model: str, seed: int, detector: str = "gt") -> str:
     return f"{model.replace('(', '_').replace(')', '')}{det}_s{seed}"
 
 
-def run_folder_of(out: Path, model: str, seed: int, detector: str | None = None) -> Path:
+def run_folder_of(
+    out: Path, model: str, seed: int, detector: str | None = None, algo: str = "a2c"
+) -> Path:
     """The training folder of a run in an experiments ``--out`` (``train -f``'s first run).
 
     :param detector: a key of :data:`DETECTORS`; None: the learned detections for the methods
-        that read them (:data:`DETECTION_READERS`), the ground truth for the others."""
+        that read them (:data:`DETECTION_READERS`), the ground truth for the others.
+    :param algo: the protocol's learner (``--algo``)."""
     if detector is None:
         detector = "learned" if model in DETECTION_READERS else "gt"
-    return out / "logs" / run_name(model, seed, detector) / "a2c" / "AffNav-AffordanceNav-v0_1"
+    return out / "logs" / run_name(model, seed, detector) / algo / "AffNav-AffordanceNav-v0_1"
 
 
 def config_hash(model: str, seed: int, proto: Protocol, dataset: Path, detector: str = "gt") -> str:
@@ -225,10 +229,12 @@ def config_hash(model: str, seed: int, proto: Protocol, dataset: Path, detector:
     from affnav_sb3.models import dataset_identity
 
     ident = dataset_identity(dataset)
+    # Runs made before --algo were A2C runs: their hashes leave the learner out.
+    protocol = {k: v for k, v in proto.__dict__.items() if (k, v) != ("algo", "a2c")}
     key = {
         "model": model,
         "seed": seed,
-        "protocol": proto.__dict__,
+        "protocol": protocol,
         "manifest": ident["manifest_sha256"],
         "version": __import__("affnav_sb3").__version__,
     }
@@ -350,7 +356,7 @@ def _run_locked(
         from affnav_sb3.spec import spec_differences, stored_spec  # torch: see run_spec
         from affnav_sb3.train import latest_checkpoint, run
 
-        run_dir = run_folder_of(out, model, seed, detector)
+        run_dir = run_folder_of(out, model, seed, detector, proto.algo)
         logs = run_dir.parents[1]
         changes = FIDELITY[model][1] if model in FIDELITY else None
         spec = proto.run_spec(extractor, seed, dataset, DETECTORS[detector], threads, changes)
@@ -379,6 +385,7 @@ def _run_locked(
         evals = np.load(run_dir / "evaluations.npz")
         result["curve"] = {k: evals[k].tolist() for k in evals.files}
         result["n_envs"] = spec.n_envs
+        result["algo"] = spec.algo
         result["env_steps_per_s"] = median_speed(run_dir / "tb")
         best = run_dir / "best_model.zip"
         result["best_step"] = int(evals["timesteps"][int(np.argmax(evals["success_rate"]))])
@@ -1019,6 +1026,12 @@ def main(argv: list[str] | None = None) -> None:
         type=int,
         help="training envs of every run (default: the protocol's; give --report the same)",
     )
+    ap.add_argument(
+        "--algo",
+        default="a2c",
+        help=f"the learner of every run, one of {', '.join(ALGOS)}, with its shipped settings "
+        "(default: a2c, the paper's A3C; give --report the same)",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
@@ -1042,8 +1055,10 @@ def main(argv: list[str] | None = None) -> None:
         bad = [d for d in args.detectors if d not in DETECTORS]
         if bad:
             raise UsageError(f"unknown --detectors {bad}; valid: {', '.join(DETECTORS)}")
+        if args.algo not in ALGOS:
+            raise UsageError(f"unknown --algo {args.algo!r}; valid: {', '.join(ALGOS)}")
         primary = args.detectors[0]
-        proto = PROTOCOLS[args.protocol]
+        proto = replace(PROTOCOLS[args.protocol], algo=args.algo)
         if args.n_envs is not None:
             proto = replace(proto, n_envs=args.n_envs)
         seeds = proto.seeds if args.seeds is None else args.seeds
@@ -1119,7 +1134,8 @@ def main(argv: list[str] | None = None) -> None:
             if d == primary or m not in DETECTION_READERS
         }
         cmd = (
-            f"--protocol {args.protocol}, {proto.steps} steps and {proto.n_envs} envs per run, "
+            f"--protocol {args.protocol}, {proto.algo.upper()}, {proto.steps} steps and "
+            f"{proto.n_envs} envs per run, "
             f"dataset {dataset.name}, "
             f"detections of {' and '.join(m for m in DETECTION_READERS if m not in FIDELITY)}: "
             f"{primary}"
@@ -1140,7 +1156,9 @@ def main(argv: list[str] | None = None) -> None:
             zips = {
                 m: None
                 if extractor_of(m) is None
-                else run_folder_of(args.out, m, 0, primary if m in DETECTION_READERS else "gt")
+                else run_folder_of(
+                    args.out, m, 0, primary if m in DETECTION_READERS else "gt", proto.algo
+                )
                 / "best_model.zip"
                 for m in models
             }

@@ -12,8 +12,10 @@ import pytest
 
 from affnav_sb3.experiments import (
     PROTOCOLS,
+    config_hash,
     main,
     median_speed,
+    run_folder_of,
     run_one,
     training_hash,
     write_tables,
@@ -77,6 +79,21 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     )
     # Too short to log a speed (every 50 vec steps): recorded as unknown, not as a number.
     assert json.loads((out / "runs" / "BASELINE_s0.json").read_text())["env_steps_per_s"] is None
+
+
+def test_algo_trains_every_run_with_that_learner(tiny_dataset, tmp_path, capsys):
+    out = tmp_path / "exp"
+    argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)]
+    main([*argv, "--tables", "3", "--models", "BASELINE", "--algo", "ppo", "--no-figures"])
+    run_dir = run_folder_of(out, "BASELINE", 0, algo="ppo")
+    assert (run_dir / "best_model.zip").is_file()
+    assert "  algo: ppo\n" in (run_dir / "config.yml").read_text()
+    run = json.loads((out / "runs" / "BASELINE_s0.json").read_text())
+    assert run["algo"] == "ppo" and len(run["test_sampled"]) == 6
+    ppo = replace(PROTOCOLS["smoke"], algo="ppo")
+    assert run["config_hash"] == config_hash("BASELINE", 0, ppo, tiny_dataset)
+    assert run["config_hash"] != config_hash("BASELINE", 0, PROTOCOLS["smoke"], tiny_dataset)
+    assert "--protocol smoke, PPO, 128 steps" in (out / "tables.md").read_text()
 
 
 def test_median_speed_reads_every_stretch_of_a_resumed_run(tmp_path):
@@ -190,6 +207,7 @@ def test_write_tables_on_three_hand_made_runs_gives_exact_cells(tmp_path):
         (["--seeds", "0"], "--seeds, --workers, --num-threads and --n-envs must be >= 1"),
         (["--n-envs", "0"], "--seeds, --workers, --num-threads and --n-envs must be >= 1"),
         (["--detectors", "yolo"], "unknown --detectors ['yolo']; valid: learned, gt, noisy"),
+        (["--algo", "dqn"], "unknown --algo 'dqn'; valid: a2c, ppo, recurrent_ppo"),
         (["--out", "FILE"], "--out FILE is a file; give a folder"),
     ],
 )
