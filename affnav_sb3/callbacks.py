@@ -27,6 +27,7 @@ from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, is_flat, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
+from affnav_sb3.run_folder import checkpoints
 
 log = logging.getLogger(__name__)
 
@@ -226,11 +227,14 @@ class ProgressBar(BaseCallback):
 
 class AtomicCheckpointCallback(BaseCallback):
     """Save ``model_<steps>_steps.zip`` every ``save_freq`` calls (0: never), via a temporary
-    file (SB3's ``CheckpointCallback`` writes in place, so a kill can leave a broken zip)."""
+    file (SB3's ``CheckpointCallback`` writes in place, so a kill can leave a broken zip).
 
-    def __init__(self, folder: Path, save_freq: int):
+    :param keep: the newest checkpoints kept, older ones deleted once a new one is whole (0: all;
+        a 5M-step run saved every 100k steps otherwise holds 50 of 20 MB)."""
+
+    def __init__(self, folder: Path, save_freq: int, keep: int = 0):
         super().__init__()
-        self.folder, self.save_freq = Path(folder), save_freq
+        self.folder, self.save_freq, self.keep = Path(folder), save_freq, keep
 
     def _on_step(self) -> bool:
         if self.save_freq and self.n_calls % self.save_freq == 0:
@@ -240,6 +244,9 @@ class AtomicCheckpointCallback(BaseCallback):
     def save(self, model) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         save_atomic(model, self.folder / f"model_{model.num_timesteps}_steps.zip")
+        if self.keep:
+            for old in checkpoints(self.folder.parent)[: -self.keep]:
+                old.unlink(missing_ok=True)
 
 
 def load_evaluations(path: Path) -> dict[str, np.ndarray]:

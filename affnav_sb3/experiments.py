@@ -155,6 +155,7 @@ class Protocol:
             eval_freq=self.eval_freq,
             eval_episodes=self.eval_episodes,
             save_freq=self.eval_freq,
+            keep_checkpoints=1,  # enough to resume; the best model is saved on its own
             features=self.features,
             num_threads=threads,
             detector=detector,

@@ -96,9 +96,13 @@ def latest(log_folder: Path, algo: str, env_id: str) -> RunFolder:
     return RunFolder(path, lock)
 
 
+def checkpoints(run: Path) -> list[Path]:
+    """A run folder's checkpoints, by their steps."""
+    found = Path(run).glob("checkpoints/model_*_steps.zip")
+    return sorted(found, key=lambda p: int(p.stem.split("_")[1]))
+
+
 def latest_checkpoint(run: Path) -> Path | None:
     """The checkpoint with the most steps in a run folder, or None."""
-    ckpts = sorted(
-        Path(run).glob("checkpoints/model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])
-    )
+    ckpts = checkpoints(run)
     return ckpts[-1] if ckpts else None

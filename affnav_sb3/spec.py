@@ -64,11 +64,19 @@ LATER_FIELDS = {
     "branch_norm": False,
     "probabilities": "raw",
     "stop_when_flat": 0.0,
+    "keep_checkpoints": 0,
 }
 #: The shipped default hyperparameters (package data, so that a wheel install has them).
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: Fields that ``--resume`` may change: how long and how fast, not what is trained.
-RESUMABLE = ("n_timesteps", "stop_when_flat", "num_threads", "device", "log_interval")
+RESUMABLE = (
+    "n_timesteps",
+    "stop_when_flat",
+    "num_threads",
+    "device",
+    "log_interval",
+    "keep_checkpoints",
+)
 #: Env kwargs that the run sets itself, and what to do instead.
 RUN_ENV_KWARGS = {
     "dataset": "set the dataset with --dataset",
@@ -97,6 +105,7 @@ class RunSpec:
     :param policy_kwargs: the YAML's ``policy_kwargs``: a string (parsed without ``eval``) or
         a mapping; the extractor's kwargs are added by the resolution.
     :param eval_env_kwargs: the val env's kwargs; None: those of ``env_kwargs``.
+    :param keep_checkpoints: the newest checkpoints kept (0: all).
     :param adjacency: the GCN's ``B``, ``binary`` (the paper's Eq. 1) or ``cooccurrence``.
     :param branch_norm: LayerNorm each branch before the fusion (an ablation).
     :param probabilities: the manipulation nodes' ``P``, ``raw`` or ``calibrated``.
@@ -127,6 +136,7 @@ class RunSpec:
     eval_episodes: int = 200
     deterministic_eval: bool = False
     save_freq: int = 50_000
+    keep_checkpoints: int = 0
     log_interval: int = -1
     vec_env: str = "auto"
     backend: str = "cache"
@@ -232,6 +242,10 @@ def field_errors(spec: RunSpec) -> list[str]:
     for name in ("eval_freq", "save_freq", "log_interval"):
         if not _is_int(getattr(spec, name)):  # <= 0 disables, as in rl_zoo3
             errors.append(f"{flag(name)} {getattr(spec, name)!r}: must be an integer")
+    if not _is_int(spec.keep_checkpoints) or spec.keep_checkpoints < 0:
+        errors.append(
+            f"--keep-checkpoints {spec.keep_checkpoints!r}: must be an integer >= 0 (0: all)"
+        )
     if not _is_int(spec.seed) or not 0 <= spec.seed < 2**32:
         errors.append(f"--seed {spec.seed!r}: must be an integer in [0, 2**32)")
     for name, value, readers in (

@@ -105,6 +105,12 @@ def _add_run_flags(ap: argparse.ArgumentParser) -> None:
         "--save-freq", type=int, default=50_000, help="env steps between checkpoints; -1: none"
     )
     ap.add_argument(
+        "--keep-checkpoints",
+        type=int,
+        default=0,
+        help="keep the newest N checkpoints, deleting older ones (0: all); --resume needs one",
+    )
+    ap.add_argument(
         "--log-interval", type=int, default=-1, help="updates between logs (-1: the algorithm's)"
     )
     ap.add_argument("--n-envs", type=int, help="parallel envs (default: the config's)")
@@ -256,6 +262,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         eval_episodes=args.eval_episodes,
         deterministic_eval=args.deterministic_eval,
         save_freq=args.save_freq,
+        keep_checkpoints=args.keep_checkpoints,
         log_interval=args.log_interval,
         vec_env=args.vec_env,
         num_threads=args.num_threads,
@@ -482,7 +489,9 @@ def make_callbacks(spec: RunSpec, run: Path, model, eval_kwargs: dict, resumed: 
         resume_step=model.num_timesteps if resumed else None,
         stop_when_flat=spec.stop_when_flat,
     )
-    saver = AtomicCheckpointCallback(run / "checkpoints", _calls(spec.save_freq, spec.n_envs))
+    saver = AtomicCheckpointCallback(
+        run / "checkpoints", _calls(spec.save_freq, spec.n_envs), spec.keep_checkpoints
+    )
     return evaluator, saver
 
 

@@ -268,15 +268,25 @@ def test_resume_names_the_file_that_does_not_parse(damage, message, stopped_run,
 
 def test_resume_continues_with_a_longer_budget(stopped_run, tmp_path, capsys) -> None:
     logs, run, argv = _copy(stopped_run, tmp_path)
-    main([*argv, "-n", "96", "-f", str(logs), "--resume", "--stop-when-flat", "2"])
+    assert [p.name for p in run_folder.checkpoints(run)] == [
+        "model_32_steps.zip",
+        "model_64_steps.zip",
+    ]
+    resume = ["-n", "96", "-f", str(logs), "--resume", "--stop-when-flat", "2"]
+    main([*argv, *resume, "--keep-checkpoints", "1"])
     evals = np.load(run / "evaluations.npz")
     assert evals["timesteps"][-1] == 96 and len(list((logs / "a2c").iterdir())) == 1
+    assert [p.name for p in run_folder.checkpoints(run)] == ["model_96_steps.zip"]  # the newest one
     # config.yml says how the run was trained: the new budget and rule, and the stretch.
     config = yaml.safe_load((run / "config.yml").read_text())
     assert config["spec"]["n_timesteps"] == 96 and config["spec"]["stop_when_flat"] == 2.0
     (stretch,) = config["resumed"]
     assert stretch["at_step"] == 64
-    assert stretch["changed"] == {"n_timesteps": [64, 96], "stop_when_flat": [0.0, 2.0]}
+    assert stretch["changed"] == {
+        "n_timesteps": [64, 96],
+        "stop_when_flat": [0.0, 2.0],
+        "keep_checkpoints": [0, 1],
+    }
     before = (run / "config.yml").read_bytes()
     main([*argv, "-f", str(logs), "--resume"])  # -n 64, already reached: trains nothing
     assert (run / "config.yml").read_bytes() == before

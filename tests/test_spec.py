@@ -58,6 +58,7 @@ def test_a_spec_round_trips_through_yaml(argv: list[str]) -> None:
         ("num_threads", 0, "--num-threads 0: must be >= 1"),
         ("eval_episodes", 0, "--eval-episodes 0: must be >= 1"),
         ("eval_freq", "often", "--eval-freq 'often': must be an integer"),
+        ("keep_checkpoints", -1, "--keep-checkpoints -1: must be an integer >= 0 (0: all)"),
         ("seed", -1, "--seed -1: must be an integer in [0, 2**32)"),
         ("seed", True, "--seed True: must be an integer"),
         ("device", "bogus", "unknown --device 'bogus'"),
@@ -237,7 +238,8 @@ def test_experiments_build_the_spec_the_cli_builds(tmp_path: Path) -> None:
     argv = ["--algo", "a2c", "--extractor", "objnav", "--dataset", str(tmp_path), "--seed", "2"]
     argv += ["-n", str(proto.steps), "--n-envs", str(proto.n_envs), "--num-threads", "1"]
     argv += ["--eval-freq", str(proto.eval_freq), "--eval-episodes", str(proto.eval_episodes)]
-    argv += ["--save-freq", str(proto.eval_freq), "--features", proto.features]
+    argv += ["--save-freq", str(proto.eval_freq), "--keep-checkpoints", "1"]
+    argv += ["--features", proto.features]
     argv += ["--detector", "gt", "--dtype", "fp32", "-params", f"n_steps:{proto.n_steps}"]
     for net in ("classifier", "encoder", "landscape"):
         argv += [f"--{net}", proto.frozen]
