@@ -1,10 +1,12 @@
-"""Val SR against env steps for several ``n_envs`` (issue 20: is a wider batch as sample
-efficient as the 12 envs of the shipped config?).
+"""Val SR against env steps for several ``n_envs`` and learners (issue 20: is a wider batch as
+sample efficient as the 12 envs of the shipped config?).
 
     python scripts/n_envs_curves.py --model "Ours(ALL)" --steps 1000000 --out results/n_envs \
-        --series 12=results/converged 32=results/n_envs/32 64=results/n_envs/64
+        --series 12=results/converged 32=results/n_envs/32 64=results/n_envs/64 \
+        ppo:64=results/ppo/64
 
-Each series is an ``experiments --out`` folder whose runs trained with that many envs (checked
+Each series, ``[ALGO:]N_ENVS=FOLDER`` (ALGO: ``experiments --algo``, default a2c), is an
+``experiments --out`` folder whose runs trained with that learner and that many envs (checked
 against the run's JSON, or its ``config.yml``); the curves are cut at ``--steps``, so
 a converged 5M-step run serves as the first 1M steps of the same training. For every series:
 the val SR (the 200-episode stratified subset, so per-episode SR is the macro SR) at each
@@ -27,13 +29,16 @@ import yaml
 
 from affnav_sb3.atomic import save_figure, write_atomic
 from affnav_sb3.experiments import DETECTION_READERS, median_speed, run_folder_of, run_name
+from affnav_sb3.models import ALGOS
 
 
-def load_series(folder: Path, model: str, n_envs: int, steps: int) -> list[dict]:
+def load_series(folder: Path, model: str, n_envs: int, steps: int, algo: str = "a2c") -> list[dict]:
     """The runs of ``model`` in ``folder`` (one per seed), cut at ``steps``.
 
     :param n_envs: the envs the runs must have trained with (the run's JSON, or its
         ``config.yml`` for runs written before the JSON recorded it).
+    :param algo: the learner they must have trained with (runs made before the JSON recorded
+        it were A2C runs).
     """
     detector = "learned" if model in DETECTION_READERS else "gt"
     runs = []
@@ -42,7 +47,10 @@ def load_series(folder: Path, model: str, n_envs: int, steps: int) -> list[dict]
         if not path.is_file():
             continue
         run = json.loads(path.read_text())
-        run_dir = run_folder_of(folder, model, seed, detector)
+        learner = run.get("algo", "a2c")
+        if learner != algo:
+            sys.exit(f"error: {path} trained with {learner}, not {algo}")
+        run_dir = run_folder_of(folder, model, seed, detector, algo)
         trained = run.get("n_envs")
         if trained is None and (run_dir / "config.yml").is_file():
             trained = yaml.safe_load((run_dir / "config.yml").read_text())["spec"]["n_envs"]
@@ -80,7 +88,13 @@ def on_grid(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
 SAME_STEP = 0.01
 
 
-def summarise(series: dict[int, list[dict]]) -> dict:
+def label(key: str) -> str:
+    """A series' name in the figure and the table: ``64`` (A2C) or ``64, PPO``."""
+    algo, _, n = key.rpartition(":")
+    return f"{n}, {algo.upper()}" if algo else n
+
+
+def summarise(series: dict[str, list[dict]]) -> dict:
     """Per series: mean and sd of val SR at each evaluation, its last and best values, the
     median speed, and, against the first series, whether its mean lies within the reference's
     seed spread at each evaluation (None where the reference has no evaluation at that step,
@@ -120,7 +134,7 @@ def plot(summary: dict, model: str, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     for n, s in summary.items():
         t, m = np.asarray(s["timesteps"]) / 1e6, np.asarray(s["mean"]) * 100
-        ax.plot(t, m, label=f"{n} envs ({len(s['seeds'])} seeds)")
+        ax.plot(t, m, label=f"{label(n)} envs ({len(s['seeds'])} seeds)")
         if s["sd"] is not None:
             sd = np.asarray(s["sd"]) * 100
             ax.fill_between(t, m - sd, m + sd, alpha=0.2)
@@ -144,7 +158,7 @@ def table(summary: dict) -> list[str]:
         bsd = f" ± {best.std(ddof=1):.1f}" if len(best) > 1 else ""
         speed = s["median_env_steps_per_s"]
         lines.append(
-            f"| {n} | {len(s['seeds'])} | {last.mean():.1f}{sd} | {best.mean():.1f}{bsd} | "
+            f"| {label(n)} | {len(s['seeds'])} | {last.mean():.1f}{sd} | {best.mean():.1f}{bsd} | "
             f"{_within(s['within_reference_spread']) if i else 'the reference'} | "
             f"{'–' if speed is None else f'{speed:,.0f}'} |"
         )
@@ -158,22 +172,29 @@ def _within(flags: list[bool | None]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--series", nargs="+", required=True, help="N_ENVS=FOLDER; first: reference")
+    ap.add_argument(
+        "--series", nargs="+", required=True, help="[ALGO:]N_ENVS=FOLDER; the first: reference"
+    )
     ap.add_argument("--model", default="Ours(ALL)")
     ap.add_argument("--steps", type=int, default=1_000_000, help="cut every curve here")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     series = {}
     for item in args.series:
-        n, sep, folder = item.partition("=")
+        key, sep, folder = item.partition("=")
+        algo, _, n = key.rpartition(":")
+        algo = algo or "a2c"
         if not sep or not n.isdigit() or not Path(folder, "runs").is_dir():
-            sys.exit(f"error: --series {item!r}: give N_ENVS=FOLDER, a folder with runs/")
-        if int(n) in series:
-            sys.exit(f"error: --series {item!r}: {n} envs given twice")
-        runs = load_series(Path(folder), args.model, int(n), args.steps)
+            sys.exit(f"error: --series {item!r}: give [ALGO:]N_ENVS=FOLDER, a folder with runs/")
+        if algo not in ALGOS:
+            sys.exit(f"error: --series {item!r}: unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
+        key = n if algo == "a2c" else f"{algo}:{n}"
+        if key in series:
+            sys.exit(f"error: --series {item!r}: {label(key)} envs given twice")
+        runs = load_series(Path(folder), args.model, int(n), args.steps, algo)
         if not runs:
             sys.exit(f"error: no {args.model} run in {folder}/runs")
-        series[int(n)] = runs
+        series[key] = runs
     summary = summarise(series)
     args.out.mkdir(parents=True, exist_ok=True)
     plot(summary, args.model, args.out / "n_envs_curves.png")

@@ -21,15 +21,22 @@ spec.loader.exec_module(n_envs_curves)
 
 
 def _runs(
-    folder: Path, n_envs: int, curves: list[list[float]], every: int = 100_000, record: bool = True
+    folder: Path,
+    n_envs: int,
+    curves: list[list[float]],
+    every: int = 100_000,
+    record: bool = True,
+    algo: str | None = None,
 ) -> Path:
     """Run JSONs evaluated every ``every`` steps rounded down to whole vec steps, as train
-    does; ``record``: the JSON holds its n_envs (else only config.yml says it)."""
+    does; ``record``: the JSON holds its n_envs (else only config.yml says it); ``algo``: its
+    learner (None: not recorded, as before ``experiments --algo``)."""
     for seed, sr in enumerate(curves):
         name = f"Ours_ALL_learned_s{seed}"
         steps = [(i + 1) * (every // n_envs) * n_envs for i in range(len(sr))]
         run = {"curve": {"timesteps": steps, "success_rate": sr}, "env_steps_per_s": 1500.0}
         run |= {"n_envs": n_envs} if record else {}
+        run |= {"algo": algo} if algo else {}
         (folder / "runs").mkdir(parents=True, exist_ok=True)
         (folder / "runs" / f"{name}.json").write_text(json.dumps(run))
     return folder
@@ -43,8 +50,9 @@ def test_curves_are_cut_and_set_against_the_reference_spread(tmp_path: Path) -> 
     wide = _runs(tmp_path / "64", 64, [[0.2, 0.6], [0.3, 0.8]])
     # Every 50k steps: only its 100k and 200k evaluations have a reference to compare with.
     often = _runs(tmp_path / "32", 32, [[0.9, 0.2, 0.9, 0.4], [0.9, 0.2, 0.9, 0.4]], 50_000)
+    ppo = _runs(tmp_path / "ppo", 64, [[0.4, 0.4], [0.4, 0.6]], algo="ppo")
     out = tmp_path / "out"
-    series = [f"12={ref}", f"64={wide}", f"32={often}"]
+    series = [f"12={ref}", f"64={wide}", f"32={often}", f"ppo:64={ppo}"]
     n_envs_curves.main(["--series", *series, "--steps", "200000", "--out", str(out)])
     summary = json.loads((out / "n_envs_curves.json").read_text())["summary"]
     assert summary["12"]["timesteps"] == [99_996, 199_992]  # cut at 200k
@@ -54,6 +62,7 @@ def test_curves_are_cut_and_set_against_the_reference_spread(tmp_path: Path) -> 
     assert summary["64"]["mean"] == pytest.approx([0.25, 0.7])
     assert summary["64"]["best"] == pytest.approx([0.6, 0.8])
     assert summary["64"]["median_env_steps_per_s"] == 1500.0
+    assert summary["ppo:64"]["within_reference_spread"] == [False, True]
     assert (out / "n_envs_curves.png").stat().st_size > 0
     # One reference seed has no spread: nothing is compared.
     one = _runs(tmp_path / "one", 12, [[0.2, 0.4]])
@@ -83,3 +92,8 @@ def test_bad_series_are_one_line(tmp_path: Path) -> None:
     message = _error(["--series", f"12={old}", f"12={wrong}", *out])
     assert message.endswith("12 envs given twice")
     assert "a folder with runs/" in _error(["--series", str(old), *out])
+    # The learner is checked too: runs of PPO are not an A2C series, nor an unknown one's.
+    ppo = _runs(tmp_path / "ppo", 64, [[0.1]], algo="ppo")
+    assert _error(["--series", f"64={ppo}", *out]).endswith("trained with ppo, not a2c")
+    assert _error(["--series", f"ppo:12={wrong}", *out]).endswith("trained with a2c, not ppo")
+    assert "unknown algo 'dqn'; valid: a2c" in _error(["--series", f"dqn:64={ppo}", *out])
