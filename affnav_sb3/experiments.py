@@ -1116,12 +1116,15 @@ def main(argv: list[str] | None = None) -> None:
             log.warning("%d runs left to the processes that hold them", len(held))
         jobs, paths = [j for j in jobs if j not in held], [p for p in paths if p is not None]
         by_detector: dict[tuple[str, str], list[dict]] = {}
+        other = []  # (--report) runs made under other flags than these, named in the header
         for (m, s, d), p in zip(jobs, paths, strict=True):
             run = json.loads(Path(p).read_text())
             # A run that run_one returned, or (--report) one with this dataset's config hash,
             # was made on this dataset: record it, and its episodes' identity, where missing.
             if not args.report or run.get("config_hash") == config_hash(m, s, proto, dataset, d):
                 run = complete_run(Path(p), dataset)
+            else:
+                other.append(run_name(m, s, d))
             by_detector.setdefault((m, d), []).append(run)
         for f in floors:
             path = args.out / "runs" / f"{f}.json"
@@ -1151,6 +1154,13 @@ def main(argv: list[str] | None = None) -> None:
         if mixed:  # e.g. a later session retrained the frozen networks on another machine
             cmd += f"; WARNING: runs used different {', '.join(mixed)} checkpoints"
             log.warning("runs used different %s checkpoints", ", ".join(mixed))
+        if other:  # the header would mislabel them: e.g. --report without the runs' --n-envs
+            warning = (
+                f"{len(other)} runs were made under other flags than these (--protocol, "
+                f"--n-envs, --algo, dataset or version): {', '.join(other)}"
+            )
+            cmd += f"; WARNING: {warning}"
+            log.warning(warning)
         table = write_tables(args.out, args.tables, results, cmd, by_detector)
         print(table.read_text())
         if not args.no_figures:

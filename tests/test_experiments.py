@@ -267,6 +267,12 @@ def test_a_damaged_run_is_set_aside_and_rerun_and_never_blocks_report(
         run.write_text(damage(good))
         main([*argv, "--models", "RANDOM"])  # re-run, not trusted
         assert json.loads(run.read_text())["test_sampled"] == json.loads(good)["test_sampled"]
+    # --report under other flags than the runs': reported, with a warning that names them.
+    assert "WARNING" not in (out / "tables.md").read_text()
+    main([*argv, "--models", "RANDOM", "--report", "--n-envs", "3"])
+    header = (out / "tables.md").read_text()
+    assert "WARNING: 2 runs were made under other flags than these" in header
+    assert "RANDOM_s0, RANDOM_s1" in header and "2 runs were made under other" in caplog.text
 
 
 HOLDER = """
