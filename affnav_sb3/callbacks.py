@@ -27,7 +27,6 @@ from affnav_sb3.dataset.episodes import stratified_subset
 from affnav_sb3.metrics import MANIPULATIONS, is_flat, summarize
 from affnav_sb3.models import UsageError
 from affnav_sb3.rollout import model_predictor, run_fixed_episodes
-from affnav_sb3.run_folder import checkpoints
 
 log = logging.getLogger(__name__)
 
@@ -223,6 +222,12 @@ class ProgressBar(BaseCallback):
 
     def _on_training_end(self) -> None:
         self.bar.close()
+
+
+def checkpoints(run: Path) -> list[Path]:
+    """A run folder's checkpoints (:class:`AtomicCheckpointCallback`'s files), by their steps."""
+    found = Path(run).glob("checkpoints/model_*_steps.zip")
+    return sorted(found, key=lambda p: int(p.stem.split("_")[1]))
 
 
 class AtomicCheckpointCallback(BaseCallback):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from affnav_sb3.callbacks import checkpoints
 from affnav_sb3.models import UsageError
 
 LOCK = ".lock"
@@ -94,12 +95,6 @@ def latest(log_folder: Path, algo: str, env_id: str) -> RunFolder:
     if lock is None:
         raise UsageError(f"--resume: {path} is in use by another run; wait for it to end")
     return RunFolder(path, lock)
-
-
-def checkpoints(run: Path) -> list[Path]:
-    """A run folder's checkpoints, by their steps."""
-    found = Path(run).glob("checkpoints/model_*_steps.zip")
-    return sorted(found, key=lambda p: int(p.stem.split("_")[1]))
 
 
 def latest_checkpoint(run: Path) -> Path | None:

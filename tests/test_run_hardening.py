@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from affnav_sb3 import run_folder
+from affnav_sb3.callbacks import checkpoints
 from affnav_sb3.models import UsageError
 from affnav_sb3.perception.manipulation import ManipulationClassifier, save_atomic, save_classifier
 from affnav_sb3.resolve import FROZEN_FILES, detector_setup, preflight, record_path, resolve_frozen
@@ -268,7 +269,7 @@ def test_resume_names_the_file_that_does_not_parse(damage, message, stopped_run,
 
 def test_resume_continues_with_a_longer_budget(stopped_run, tmp_path, capsys) -> None:
     logs, run, argv = _copy(stopped_run, tmp_path)
-    assert [p.name for p in run_folder.checkpoints(run)] == [
+    assert [p.name for p in checkpoints(run)] == [
         "model_32_steps.zip",
         "model_64_steps.zip",
     ]
@@ -276,7 +277,7 @@ def test_resume_continues_with_a_longer_budget(stopped_run, tmp_path, capsys) ->
     main([*argv, *resume, "--keep-checkpoints", "1"])
     evals = np.load(run / "evaluations.npz")
     assert evals["timesteps"][-1] == 96 and len(list((logs / "a2c").iterdir())) == 1
-    assert [p.name for p in run_folder.checkpoints(run)] == ["model_96_steps.zip"]  # the newest one
+    assert [p.name for p in checkpoints(run)] == ["model_96_steps.zip"]  # the newest one
     # config.yml says how the run was trained: the new budget and rule, and the stretch.
     config = yaml.safe_load((run / "config.yml").read_text())
     assert config["spec"]["n_timesteps"] == 96 and config["spec"]["stop_when_flat"] == 2.0
