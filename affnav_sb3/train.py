@@ -530,7 +530,7 @@ def learn(spec: RunSpec, run: Path, resolved: Resolved, ckpt: Path | None, tb: s
         attach(ext, resolved.dataset, size, progress, ("train", "val"), dtype)
     evaluator, saver = make_callbacks(spec, run, model, eval_kwargs, ckpt is not None)
     callbacks = [evaluator, saver] + ([ProgressBar(spec.n_timesteps)] if progress else [])
-    t0 = time.time()
+    t0, start = time.time(), model.num_timesteps
     learn_kwargs = {} if spec.log_interval <= 0 else {"log_interval": spec.log_interval}
     model.learn(
         max(spec.n_timesteps - model.num_timesteps, 0),
@@ -539,7 +539,7 @@ def learn(spec: RunSpec, run: Path, resolved: Resolved, ckpt: Path | None, tb: s
         tb_log_name="run",
         **learn_kwargs,
     )
-    if saver.save_freq:
+    if saver.save_freq and model.num_timesteps > start:  # else the checkpoint it resumed from
         saver.save(model)
     last_eval = evaluator.history[-1][0] if evaluator.history else None
     if evaluator.eval_freq and last_eval != model.num_timesteps:
