@@ -1174,7 +1174,16 @@ def main(argv: list[str] | None = None) -> None:
                 for m in models
             }
             figures = [p.name for p in write_fig5(args.out, results)]
-            figures.append(write_fig6(args.out, dataset, zips).name)
+            missing = [m for m, z in zips.items() if z is not None and not z.is_file()]
+            if missing:  # e.g. --report on a fresh clone: the runs' checkpoints are not committed
+                log.warning(
+                    "fig6 replays each model's seed-0 best_model.zip, and %s has none under %s: "
+                    "kept fig6.png as it was",
+                    ", ".join(missing),
+                    args.out / "logs",
+                )
+            else:
+                figures.append(write_fig6(args.out, dataset, zips).name)
             outcomes = write_outcomes(args.out, results)
             figures += [outcomes.name] if outcomes else []
             print(f"wrote {table}, {', '.join(figures)} in {args.out}")

@@ -4,6 +4,7 @@ inputs."""
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from affnav_sb3.experiments import (
 from affnav_sb3.metrics import paired_test
 
 
-def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_path, capsys):
+def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_path, capsys, caplog):
     out = tmp_path / "exp"
     argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(out)]
     argv += ["--detectors", "gt", "learned"]
@@ -79,6 +80,16 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     )
     # Too short to log a speed (every 50 vec steps): recorded as unknown, not as a number.
     assert json.loads((out / "runs" / "BASELINE_s0.json").read_text())["env_steps_per_s"] is None
+    # On a fresh clone the checkpoints are gone (they are not committed): --report still writes
+    # the tables and the figures made from the run JSONs, and keeps the maps it cannot replay.
+    shutil.rmtree(out / "logs")
+    fig6 = (out / "fig6.png").read_bytes()
+    for name in ("tables.md", "outcomes.png", "fig5a.png"):
+        (out / name).unlink()
+    main([*argv, "--report"])
+    assert all((out / n).is_file() for n in ("tables.md", "outcomes.png", "fig5a.png"))
+    assert (out / "fig6.png").read_bytes() == fig6
+    assert "BASELINE, Ours(ALL) has none under" in caplog.text
 
 
 def test_algo_trains_every_run_with_that_learner(tiny_dataset, tmp_path, capsys):
