@@ -13,7 +13,8 @@ in-process, in interleaved rounds, with no evaluation or checkpoints:
   policy that leaves the unread frame out (before it, SB3 converted every frame to float), so
   the ratio understates the gain over the old code;
 - **new**: the defaults (``--vec-env auto``: the batched ``AffordanceNavVecEnv``; ``--dtype
-  auto``: bf16 on a CPU with AMX or AVX-512 BF16), plus ``--new`` flags.
+  auto``, which is fp32: ``policies.resolve_dtype``), plus ``--new`` flags (``--dtype bf16``
+  opts in to bf16 autocast).
 
 Each rate is env steps over the wall time of ``model.learn`` (the run's ``result.json``
 ``wall_s``). The medians over rounds are printed with the load average before and after; the
