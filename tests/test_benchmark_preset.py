@@ -37,7 +37,7 @@ def test_bench_is_the_floorplan_split_with_one_variant() -> None:
 
 
 @pytest.mark.parametrize("preset", ["bench", "full"])
-def test_benchmark_presets_measure_each_manipulation_within_3_points(preset: str) -> None:
+def test_benchmark_presets_budget_a_3_point_standard_error_per_manipulation(preset: str) -> None:
     per_manipulation = PRESETS[preset]["episodes"] // len(MANIPULATIONS)
     assert math.sqrt(0.25 / per_manipulation) <= 0.03  # the standard error of an SR of 50%
 

@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import TINY_DETECTOR
 
 import affnav_sb3  # noqa: F401  (registers the envs)
 from affnav_sb3.dataset.detections import instance_boxes
@@ -239,7 +240,10 @@ def test_a_retrained_checkpoint_without_rows_is_not_read(tiny_dataset, tmp_path)
         gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, detector_checkpoint=other)
 
 
-def test_train_records_its_detector_and_evaluate_and_resume_follow_it(tiny_dataset, tmp_path):
+def test_train_records_its_detector_and_evaluate_and_resume_follow_it(
+    tiny_dataset, tmp_path, monkeypatch
+):
+    import gymnasium as gym
     import yaml
 
     from affnav_sb3.dataset.learned_detections import checkpoint_sha
@@ -261,8 +265,17 @@ def test_train_records_its_detector_and_evaluate_and_resume_follow_it(tiny_datas
     assert record["sha256"] == checkpoint_sha(tiny_dataset / "detector.pt")
     assert ModelAgent(gt / "final_model.zip").detector == {"detector": "gt"}
     assert ModelAgent(learned / "final_model.zip").detector["detector"] == "learned"
+    # evaluate builds its envs with the detector each model was trained with.
+    made, make = [], gym.make
+    monkeypatch.setattr(gym, "make", lambda *a, **k: made.append(k) or make(*a, **k))
     res = evaluate(str(gt / "final_model.zip"), "val", tiny_dataset, episodes=2)
     assert len(res["records"]) == 2
+    assert made and {k["detector"] for k in made} == {"gt"}
+    made.clear()
+    evaluate(str(learned / "final_model.zip"), "val", tiny_dataset, episodes=1)
+    assert made and {k["detector"] for k in made} == {"learned"}
+    want = (tiny_dataset / "detector.pt").resolve()
+    assert {Path(k["detector_checkpoint"]).resolve() for k in made} == {want}
     with pytest.raises(UsageError, match="was started with --detector gt; pass that"):
         run(tmp_path / "gt", "--resume", "--detector", "noisy")  # another detector is refused
     # With no --detector, a resume continues with the one the run started with.
@@ -271,21 +284,24 @@ def test_train_records_its_detector_and_evaluate_and_resume_follow_it(tiny_datas
     assert ModelAgent(gt / "final_model.zip").detector == {"detector": "gt"}
 
 
-def test_the_detector_cli_leaves_the_callers_thread_count(tiny_dataset, tmp_path):
-    """``train --detector auto`` trains the detector in-process: the trainer's ``--num-threads``
-    must not become the run's (it once turned ``train --num-threads 1`` into 2 threads)."""
+@pytest.mark.parametrize("trained", [True, False], ids=["already trained", "trains"])
+def test_the_detector_cli_leaves_the_callers_thread_count(tiny_dataset, tmp_path, trained):
+    """``train --detector auto`` runs the detector CLI in-process: its ``--num-threads`` must not
+    become the run's (it once turned ``train --num-threads 1`` into 2 threads), whether it finds
+    the detector trained or trains it."""
     import shutil
 
     out = tmp_path / "detector.pt"
-    for name in ("detector.pt", "detector.pt.sha256"):
-        shutil.copy(tiny_dataset / name, tmp_path / name)
+    if trained:
+        for name in ("detector.pt", "detector.pt.sha256"):
+            shutil.copy(tiny_dataset / name, tmp_path / name)
     before = th.get_num_threads()
     th.set_num_threads(1)
     try:
-        argv = ["--dataset", str(tiny_dataset), "--out", str(out), "--no-precompute", "--backbone"]
-        argv += ["none"]
-        train_detector.main([*argv, "--no-progress", "--num-threads", "2"])  # the trained path
+        argv = ["--dataset", str(tiny_dataset), "--out", str(out), "--no-precompute"]
+        train_detector.main([*argv, *TINY_DETECTOR, "--num-threads", "2"])
         assert th.get_num_threads() == 1
     finally:
         th.set_num_threads(before)
-    assert json.loads((tmp_path / "detector.json").read_text())["map50"] >= 0
+    report = json.loads((tmp_path / "detector.json").read_text())
+    assert 0 <= report["map50"] <= 1 and report["val_frames"] > 0

@@ -173,9 +173,14 @@ def test_cache_ring_wrapping_over_its_own_hits() -> None:
         expected = total(batch_)
         for g, e in zip(got, expected, strict=True):
             th.testing.assert_close(g, e)
-    assert len(cache) <= 4
-    # Too big a batch for the cache: computed directly, nothing stored.
+    # 0-3 miss; 3, 2 hit, 4, 5 miss (overwriting 0, 1); 2, 4 hit, 6, 7 miss (overwriting 2
+    # itself, read first, and 3); the whole 8 is too big a batch and bypasses the cache.
+    assert (len(cache), cache.hits, cache.misses) == (4, 4, 8)
+    # Too big a batch for the cache: computed directly, nothing stored or counted.
     assert cache(th.rand(5, 1, 2, 2), total)[0].shape == (5,)
+    assert (len(cache), cache.hits, cache.misses) == (4, 4, 8)
+    cache(frames[[4, 5, 6, 7]], total)
+    assert cache.hits == 8  # what it held before the big batch is still there
 
 
 # --------------------------------------------------------------------------- RoI pooling

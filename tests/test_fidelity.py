@@ -186,10 +186,32 @@ def test_options_are_recorded_and_reach_the_trained_model(tiny_dataset, tmp_path
     assert config["spec"]["hyperparams"]["max_grad_norm"] == 100.0
     kwargs = config["extractor_config"]["kwargs"]
     assert kwargs["adjacency"] == "cooccurrence" and kwargs["branch_norm"] is True
-    ext = A2C.load(run / "final_model.zip").policy.features_extractor
+    model = A2C.load(run / "final_model.zip")
+    assert model.max_grad_norm == 100.0  # the learner's, not only the recorded value
+    ext = model.policy.features_extractor
     g = OMGraph.load(tiny_dataset / "graph.json")
     assert ext.branch_norms is not None
     assert np.allclose(ext.gcn.adjacency.numpy(), g.normalized_adjacency(weighted=True))
+
+
+def test_calibrated_probabilities_reach_the_trained_model(tiny_dataset, frozen_nets, tmp_path):
+    from stable_baselines3 import A2C
+
+    clf = tmp_path / "clf.pt"
+    clf.write_bytes(frozen_nets["classifier"].read_bytes())
+    argv = ["--dataset", str(tiny_dataset), "-f", str(tmp_path), *UNTRAINED, *TINY]
+    argv += ["--classifier", str(clf), "--probabilities", "calibrated"]
+    run = Path(train(build_parser().parse_args(argv))["run"])
+    config = yaml.safe_load((run / "config.yml").read_text())
+    fit = calibration_for(tiny_dataset, clf)
+    assert config["spec"]["probabilities"] == "calibrated"
+    want = {"scale": fit["scale"], "bias": fit["bias"]}
+    assert config["extractor_config"]["kwargs"]["calibration"] == want
+    ext = A2C.load(run / "final_model.zip").policy.features_extractor
+    z = th.linspace(-3, 3, 7)[:, None].expand(-1, len(fit["scale"]))
+    want_p = th.sigmoid(z * th.tensor(fit["scale"]) + th.tensor(fit["bias"]))
+    th.testing.assert_close(ext.probabilities(z), want_p.float())
+    assert not th.allclose(ext.probabilities(z), z.sigmoid(), atol=1e-3)
 
 
 def test_a_config_from_before_the_options_still_resumes(tiny_dataset, tmp_path) -> None:

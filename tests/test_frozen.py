@@ -180,6 +180,9 @@ def test_a2c_gives_the_same_losses_from_table_and_from_frames(tiny_dataset, froz
         model = A2C("MultiInputPolicy", env, n_steps=8, seed=0, policy_kwargs=kwargs)
         if route == "table":
             attach(model.policy.features_extractor, tiny_dataset, 64, progress=False)
+        # The table route reads no frame, so that it cannot fall back to the live one unseen.
+        unread = () if route == "live" else ("rgb",)
+        assert model.policy.features_extractor.unread_keys() == unread
         model.learn(48)
         runs.append(
             (

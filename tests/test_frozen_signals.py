@@ -49,6 +49,8 @@ def test_script_scores_every_test_state_of_each_manipulation(tiny_dataset, froze
     )
     auc = json.loads(out.read_text())["auc"]
     data = Dataset.load(tiny_dataset)
+    test = [s for s in data.scenes.values() if s["split"] == "test"]
+    assert set(auc) == {man for s in test for man, _ in s["affordance_pairs"].values()}
     for m, row in auc.items():
         scenes = [
             s

@@ -287,6 +287,10 @@ def test_a_waiter_on_a_removed_lock_file_takes_the_new_one(tmp_path: Path) -> No
     def second() -> None:
         with build_lock(lock):
             order.append("second")
+            # Without the re-check, this waiter would hold the removed file's inode, and a
+            # newcomer would create a new file and take it at once: two holders.
+            with build_lock(lock, wait=False) as newcomer:
+                order.append(newcomer)
 
     with build_lock(lock):
         t = threading.Thread(target=second)
@@ -294,7 +298,7 @@ def test_a_waiter_on_a_removed_lock_file_takes_the_new_one(tmp_path: Path) -> No
         time.sleep(0.5)
         order.append("first")
     t.join(timeout=10)
-    assert order == ["first", "second"]
+    assert order == ["first", "second", False]
     assert not lock.exists()
 
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections import Counter
 
-import numpy as np
 import pytest
 from gymnasium.utils import seeding
+from scipy.stats import chi2
 
 from affnav_sb3.dataset.episodes import has_start, sample_episode
 from affnav_sb3.envs.affordance_nav import SAMPLINGS, AffordanceNavEnv
@@ -79,6 +79,11 @@ def test_scene_sampling_is_the_old_rule_draw_for_draw(tiny_dataset) -> None:
         assert (ep["scene"], ep["affordance"], ep["start"]) == (name, aff, ref["start"])
 
 
+def _uniform_p(counts: Counter, keys: list[str]) -> float:
+    """The chi-square p-value of ``counts`` against a uniform draw over ``keys``."""
+    return chi2.sf(_chi2(counts, {k: 1 / len(keys) for k in keys}), len(keys) - 1)
+
+
 def test_balanced_sampling_draws_affordances_then_scenes_uniformly(tiny_dataset) -> None:
     env = _env(tiny_dataset)
     draws = _draws(env, RESETS, seed=3)
@@ -87,11 +92,19 @@ def test_balanced_sampling_draws_affordances_then_scenes_uniformly(tiny_dataset)
     for m in ("Put", "Store"):
         affs = env._manip_affs[m]
         counts = Counter(e["affordance"] for e in draws if e["manipulation"] == m)
-        n = sum(counts.values())
-        expected = n / len(affs)
-        assert max(counts.values()) < expected + 5 * np.sqrt(expected) + 1, (m, counts)
-    # Every affordance's episodes come from scenes that afford it.
-    assert all(e["scene"] in env._aff_scenes[e["affordance"]] for e in draws)
+        assert set(counts) == set(affs), (m, counts)
+        assert _uniform_p(counts, affs) > 0.001, (m, counts)
+    # Within an affordance, each scene that affords it is drawn about equally often: one
+    # chi-square pooled over the affordances of several scenes (a few draws each).
+    shared = {a: names for a, names in env._aff_scenes.items() if len(names) > 1}
+    assert shared  # the tiny data have affordances of several scenes
+    stat = dof = 0
+    for a, names in shared.items():
+        counts = Counter(e["scene"] for e in draws if e["affordance"] == a)
+        if counts:
+            stat += _chi2(counts, {n: 1 / len(names) for n in names})
+            dof += len(names) - 1
+    assert chi2.sf(stat, dof) > 0.001, (stat, dof)
 
 
 @pytest.mark.parametrize("sampling", SAMPLINGS)

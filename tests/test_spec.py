@@ -370,18 +370,20 @@ def test_training_is_unchanged_by_the_spec(case: str, tiny_dataset, tmp_path) ->
 
 
 @pytest.mark.parametrize(
-    "argv, policy, bf16",
+    "argv, policy, bf16, adam",
     [
-        ([], "AffNavPolicy", False),  # auto keeps the default run in fp32 (train.AUTO_PICKS_BF16)
-        (["--dtype", "fp32"], "AffNavPolicy", False),
-        (["--dtype", "bf16"], "AffNavPolicy", True),
-        (["--algo", "recurrent_ppo"], "MultiInputLstmPolicy", None),
+        ([], "AffNavPolicy", False, True),  # auto keeps the default run in fp32 (AUTO_PICKS_BF16)
+        (["--dtype", "fp32"], "AffNavPolicy", False, True),
+        (["--dtype", "bf16"], "AffNavPolicy", True, True),
+        (["--algo", "ppo"], "AffNavPolicy", False, False),  # ppo.yml keeps SB3's optimiser
+        (["--algo", "recurrent_ppo"], "MultiInputLstmPolicy", None, False),
     ],
 )
-def test_the_policy_follows_the_spec(argv: list[str], policy: str, bf16) -> None:
+def test_the_policy_follows_the_spec(argv: list[str], policy: str, bf16, adam: bool) -> None:
     from affnav_sb3.train import policy_of
 
     cls, kwargs = policy_of(_cli(*argv), {"features_extractor_kwargs": {}})
     assert getattr(cls, "__name__", cls) == policy
     assert kwargs.get("bf16") is bf16
-    assert "optimizer_class" in kwargs or argv  # a2c.yml's Adam reaches the policy
+    # a2c.yml's Adam (SAVN's optimiser) reaches the policy; the PPO configs set none.
+    assert kwargs.get("optimizer_class") is (th.optim.Adam if adam else None)

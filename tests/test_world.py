@@ -15,7 +15,7 @@ from affnav_sb3.world.build import build_scene
 from affnav_sb3.world.catalog import get_type, pickupable_type_names, tool_type_names, type_names
 from affnav_sb3.world.floorplans import floorplan_names, make_floorplan
 from affnav_sb3.world.grid import NavGrid
-from affnav_sb3.world.scene import AgentState, Scene
+from affnav_sb3.world.scene import _PARKED_Z, AgentState, Scene
 
 
 def test_catalogue_sizes_and_required_types():
@@ -304,10 +304,17 @@ def test_snapshot_restore_is_exact():
     f = _first(s, "Fridge")
     act.give(s, "Apple")
     here = _near(s, f)
-    act.open_object(s, f, here) if not s.objects[f].state.is_open else None
-    act.put(s, f, here)
+    if not s.objects[f].state.is_open:
+        assert act.open_object(s, f, here)
+    assert act.put(s, f, here)
+    assert s.snapshot() != snap  # there is something to undo
     s.restore(snap)
-    assert s.snapshot()[1][: len(snap[1])] == snap[1] and s.held is None
+    after = s.snapshot()[1]
+    assert after[: len(snap[1])] == snap[1] and s.held is None
+    # The apple added since is parked out of sight, not left in the fridge.
+    assert after[len(snap[1]) :] and all(
+        pos[2] == _PARKED_Z for _, pos, _, _ in after[len(snap[1]) :]
+    )
     assert np.array_equal(s.render(AgentState(2.0, 2.0, 0, 30), 64).rgb, frame)
 
 
