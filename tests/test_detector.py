@@ -243,7 +243,6 @@ def test_a_retrained_checkpoint_without_rows_is_not_read(tiny_dataset, tmp_path)
 def test_train_records_its_detector_and_evaluate_and_resume_follow_it(
     tiny_dataset, tmp_path, monkeypatch
 ):
-    import gymnasium as gym
     import yaml
 
     from affnav_sb3.dataset.learned_detections import checkpoint_sha

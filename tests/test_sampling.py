@@ -105,6 +105,8 @@ def test_balanced_sampling_draws_affordances_then_scenes_uniformly(tiny_dataset)
             stat += _chi2(counts, {n: 1 / len(names) for n in names})
             dof += len(names) - 1
     assert chi2.sf(stat, dof) > 0.001, (stat, dof)
+    # Every affordance's episodes come from scenes that afford it.
+    assert all(e["scene"] in env._aff_scenes[e["affordance"]] for e in draws)
 
 
 @pytest.mark.parametrize("sampling", SAMPLINGS)
