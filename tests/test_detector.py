@@ -283,6 +283,40 @@ def test_train_records_its_detector_and_evaluate_and_resume_follow_it(
     assert ModelAgent(gt / "final_model.zip").detector == {"detector": "gt"}
 
 
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (
+            ["--epochs", "2"],
+            "--epochs 2: .* is trained \\(its epochs is 1\\) and is never retrained",
+        ),
+        (["--lr", "0.5"], "--lr 0.5: .* is trained \\(its lr is"),
+        (["--seed", "3"], "--seed 3: .* is trained \\(its seed is 0\\)"),
+        (["--backbone", "DETECTOR"], "--backbone .*: .* is trained \\(its backbone_sha256 is None"),
+        ([*TINY_DETECTOR], None),  # the options it was trained with: reused
+        ([], None),  # no training option: reused, and no backbone needed
+    ],
+)
+def test_a_trained_detector_refuses_other_training_options(tiny_dataset, tmp_path, extra, message):
+    """A trained ``--out`` is reused, never retrained: options that it was not trained with would
+    be ignored, so they are refused before anything runs."""
+    import shutil
+
+    for name in ("detector.pt", "detector.pt.sha256"):
+        shutil.copy(tiny_dataset / name, tmp_path / name)
+    before = (tmp_path / "detector.pt").read_bytes()
+    argv = ["--dataset", str(tiny_dataset), "--out", str(tmp_path / "detector.pt")]
+    argv += ["--no-precompute", "--no-progress", "--num-threads", "1"]
+    argv += [str(tiny_dataset / "detector.pt") if a == "DETECTOR" else a for a in extra]
+    if message is None:
+        train_detector.main(argv)
+    else:
+        with pytest.raises(SystemExit, match=message) as err:
+            train_detector.main(argv)
+        assert "\n" not in str(err.value)
+    assert (tmp_path / "detector.pt").read_bytes() == before
+
+
 @pytest.mark.parametrize("trained", [True, False], ids=["already trained", "trains"])
 def test_the_detector_cli_leaves_the_callers_thread_count(tiny_dataset, tmp_path, trained):
     """``train --detector auto`` runs the detector CLI in-process: its ``--num-threads`` must not

@@ -8,7 +8,8 @@ frame as data, which the env reads with ``detector="learned"``.
 
 It is resumable. ``det.pt.partial`` holds the last finished epoch, and the same command
 continues from it. A finished ``det.pt`` is never retrained: rerunning the command only writes
-the rows that are missing.
+the rows that are missing, and refuses training options that differ from the ones ``det.pt``
+was trained with (they would be ignored).
 """
 
 from __future__ import annotations
@@ -370,8 +371,47 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+#: The options that shape a detector's training, as its ``metrics["config"]`` records them.
+TRAINING_OPTIONS = ("train_frames", "val_frames", "epochs", "batch_size", "lr", "seed")
+
+
+def given_options(argv: list[str] | None) -> set[str]:
+    """The training options (and ``backbone``) that ``argv`` sets, defaults left out.
+
+    :param argv: the command line (None: ``sys.argv``).
+    """
+    options = (*TRAINING_OPTIONS, "backbone")
+    unset = object()  # not a string, so argparse does not convert it as it does defaults
+    ap = build_parser()
+    ap.set_defaults(**dict.fromkeys(options, unset))
+    return {k for k in options if getattr(ap.parse_args(argv), k) is not unset}
+
+
+def refuse_other_training(
+    payload: dict, args: argparse.Namespace, given: set[str], backbone: Path | None
+) -> None:
+    """Refuse training options that differ from those the existing ``--out`` was trained with:
+    a trained checkpoint is reused, never retrained, so they would be ignored.
+
+    :param payload: the checkpoint's dict.
+    :param given: :func:`given_options` of the command line.
+    :param backbone: the ``--backbone`` checkpoint (None: none).
+    """
+    stored = payload["metrics"].get("config", {})
+    asked = {k: (f"--{k.replace('_', '-')}", getattr(args, k)) for k in TRAINING_OPTIONS}
+    asked["backbone_sha256"] = ("--backbone", checkpoint_sha256(backbone) if backbone else None)
+    for key, (flag, value) in asked.items():
+        name = "backbone" if key == "backbone_sha256" else key
+        if name in given and key in stored and stored[key] != value:
+            raise ValueError(
+                f"{flag} {getattr(args, name)}: {args.out} is trained (its {key} is "
+                f"{stored[key]}) and is never retrained; pass another --out, or delete it"
+            )
+
+
 def main(argv: list[str] | None = None) -> Path:
     args = build_parser().parse_args(argv)
+    given = given_options(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     progress = not args.no_progress
     for flag in ("train_frames", "val_frames", "epochs", "batch_size", "num_threads"):
@@ -383,7 +423,8 @@ def main(argv: list[str] | None = None) -> Path:
             f"affnav_sb3.collect --preset small --out {args.dataset}"
         )
     backbone = None
-    if args.backbone != "none":
+    # A trained --out needs no backbone, unless one is given to compare with its record.
+    if args.backbone != "none" and (not args.out.is_file() or "backbone" in given):
         backbone = (
             args.dataset / "visual_encoder.pt" if args.backbone == "auto" else Path(args.backbone)
         )
@@ -399,6 +440,7 @@ def main(argv: list[str] | None = None) -> Path:
     try:
         if args.out.is_file():
             payload = check_for_dataset(args.out, args.dataset)
+            refuse_other_training(payload, args, given, backbone)
             log.info("%s is trained; not retraining", args.out)
             metrics, trained = payload["metrics"], False
             model = load_detector(args.out)
