@@ -128,6 +128,15 @@ def check_out(out: Path) -> None:
         )
 
 
+def is_model_path(agent: str) -> bool:
+    """Whether ``--agent`` names a saved model (a ``.zip``, or a file), not a named agent.
+
+    :param agent: ``--agent``: a model path or a name of :func:`make_agent`.
+    """
+    path = Path(agent)
+    return path.suffix == ".zip" or path.exists()
+
+
 def evaluate(
     agent_name: str,
     split: str = "test",
@@ -160,7 +169,7 @@ def evaluate(
         dataset = default_dataset()
 
     path = Path(agent_name)
-    is_model = path.suffix == ".zip" or path.exists()
+    is_model = is_model_path(agent_name)
     agent = (
         ModelAgent(path, deterministic=deterministic, seed=seed)
         if is_model
@@ -228,8 +237,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--n-envs",
         type=int,
-        default=EVAL_ENVS,
-        help="envs a model steps together, one batched forward per step",
+        help=f"envs a model steps together, one batched forward per step (default {EVAL_ENVS})",
     )
     ap.add_argument(
         "--deterministic",
@@ -249,6 +257,12 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit("error: --video must be >= 0 and --episodes >= 1")
     if args.video and args.out is None:
         sys.exit("error: --video needs --out, the folder the GIFs are written to")
+    if args.video and args.n_envs is not None:
+        sys.exit("error: --n-envs: not with --video (a video is stepped one env at a time)")
+    model_only = [("--deterministic", args.deterministic), ("--n-envs", args.n_envs is not None)]
+    if not is_model_path(args.agent) and any(on for _, on in model_only):
+        flags = ", ".join(f for f, on in model_only if on)
+        sys.exit(f"error: {flags}: only for a model (.zip); {args.agent!r} is a named agent")
     try:
         if args.out is not None:
             check_out(args.out)  # before any episode runs
@@ -261,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
             args.video,
             args.seed,
             args.deterministic,
-            args.n_envs,
+            EVAL_ENVS if args.n_envs is None else args.n_envs,
             args.detector,
         )
     except (ValueError, DatasetError, FileNotFoundError, UsageError) as e:

@@ -1065,6 +1065,13 @@ def main(argv: list[str] | None = None) -> None:
         seeds = proto.seeds if args.seeds is None else args.seeds
         if min(seeds, args.workers, args.num_threads, proto.n_envs) < 1:
             raise UsageError("--seeds, --workers, --num-threads and --n-envs must be >= 1")
+        if args.workers != 1 and args.ray != "local":
+            raise UsageError(
+                f"--workers {args.workers}: counts only with --ray local (a cluster's are its "
+                "own, and without --ray the runs go one at a time)"
+            )
+        if args.progress and args.ray:
+            raise UsageError("--progress: not with --ray (the Ray workers' output is not shown)")
         if args.out.exists() and not args.out.is_dir():
             raise UsageError(f"--out {args.out} is a file; give a folder for runs/ and tables.md")
         args.out.mkdir(parents=True, exist_ok=True)

@@ -205,6 +205,11 @@ def main(argv: list[str] | None = None) -> None:
                 raise ValueError(f"unknown --map {args.map!r}; valid: {', '.join(MANIPULATIONS)}")
             if args.dataset is None or args.map_out is None:
                 raise ValueError("--map needs --dataset and --map-out")
+        else:
+            flags = {"--model": args.model, "--dataset": args.dataset, "--map-out": args.map_out}
+            given = [f for f, v in flags.items() if v is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: only with --map MANIPULATION")
         by_model = read_records(args.results)
         if args.model is not None and args.model not in by_model:
             raise ValueError(f"unknown --model {args.model!r}; valid: {', '.join(by_model)}")

@@ -6,8 +6,8 @@
 
 The experiments' tables test every model against BASELINE; this asks the other questions, such
 as whether Ours(ALL) is ahead of INTEXP. A pair is ``A-B``; a model's runs are those of
-``runs/*.json`` whose ``model`` is its name, with the detector the tables use (the first of
-``--detectors``, ``learned`` by default, for the models that read detections).
+``runs/*.json`` whose ``model`` is its name, with ``--detector`` (``learned`` by default, the
+tables' first) for the models that read detections.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from affnav_sb3.experiments import ALL_MODELS, DETECTION_READERS, paired_lines
+from affnav_sb3.experiments import ALL_MODELS, DETECTION_READERS, DETECTORS, paired_lines
 
 
 def runs_of(folder: Path, model: str, detector: str) -> list[dict]:
@@ -32,14 +32,21 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, required=True, help="an experiments --out folder")
     ap.add_argument("--pairs", nargs="+", required=True, help="A-B, e.g. Ours(ALL)-INTEXP")
-    ap.add_argument("--detectors", default="learned", help="of the models that read them")
+    ap.add_argument(
+        "--detector",
+        "--detectors",  # its earlier name: one value all the same
+        default="learned",
+        help=f"of the models that read detections: one of {', '.join(DETECTORS)}",
+    )
     args = ap.parse_args(argv)
+    if args.detector not in DETECTORS:
+        sys.exit(f"error: unknown --detector {args.detector!r}; valid: {', '.join(DETECTORS)}")
     pairs = []
     for pair in args.pairs:
         a, sep, b = pair.partition("-")
         if not sep or a not in ALL_MODELS or b not in ALL_MODELS:
             sys.exit(f"error: pair {pair!r} is not A-B of {', '.join(ALL_MODELS)}")
-        ra, rb = runs_of(args.runs, a, args.detectors), runs_of(args.runs, b, args.detectors)
+        ra, rb = runs_of(args.runs, a, args.detector), runs_of(args.runs, b, args.detector)
         if not ra or not rb:
             sys.exit(f"error: no runs of {a if not ra else b} in {args.runs / 'runs'}")
         pairs.append((f"{a} − {b} ({len(ra)} × {len(rb)} seeds)", ra, rb))

@@ -220,6 +220,9 @@ def test_write_tables_on_three_hand_made_runs_gives_exact_cells(tmp_path):
         (["--detectors", "yolo"], "unknown --detectors ['yolo']; valid: learned, gt, noisy"),
         (["--algo", "dqn"], "unknown --algo 'dqn'; valid: a2c, ppo, recurrent_ppo"),
         (["--out", "FILE"], "--out FILE is a file; give a folder"),
+        (["--workers", "4"], "--workers 4: counts only with --ray local"),
+        (["--ray", "auto", "--workers", "4"], "--workers 4: counts only with --ray local"),
+        (["--ray", "local", "--progress"], "--progress: not with --ray"),
     ],
 )
 def test_bad_input_is_one_line(flags, message, tmp_path, capsys):
@@ -409,6 +412,15 @@ def test_paired_runs_script_tests_any_two_models(tmp_path, capsys):
     paired_runs.main(["--runs", str(tmp_path), "--pairs", "Ours(ALL)-INTEXP"])
     out = capsys.readouterr().out
     assert "| Ours(ALL) − INTEXP (1 × 1 seeds) | SR, ALL (macro) | +30.0 |" in out
-    for bad, message in (("Ours(ALL)", "is not A-B"), ("BASELINE-INTEXP", "no runs of BASELINE")):
+    # --detector gt reads the gt run instead: macro 0 − 30 = −30.
+    paired_runs.main(["--runs", str(tmp_path), "--pairs", "Ours(ALL)-INTEXP", "--detector", "gt"])
+    assert (
+        "| Ours(ALL) − INTEXP (1 × 1 seeds) | SR, ALL (macro) | -30.0 |" in capsys.readouterr().out
+    )
+    for bad, message in (
+        (["--pairs", "Ours(ALL)"], "is not A-B"),
+        (["--pairs", "BASELINE-INTEXP"], "no runs of BASELINE"),
+        (["--pairs", "Ours(ALL)-INTEXP", "--detector", "yolo"], "unknown --detector 'yolo'"),
+    ):
         with pytest.raises(SystemExit, match=message):
-            paired_runs.main(["--runs", str(tmp_path), "--pairs", bad])
+            paired_runs.main(["--runs", str(tmp_path), *bad])

@@ -93,7 +93,12 @@ def test_cli_writes_the_chart_and_the_map(tiny_dataset, tmp_path, capsys) -> Non
         ('{"records": [{"success": true, "manipulation": "Cool"}]}', [], "re-evaluate them"),
         (None, ["--map", "Boil"], "unknown --map 'Boil'; valid: Heat, Cool"),
         (None, ["--map", "Cool"], "--map needs --dataset and --map-out"),
-        (None, ["--model", "nobody"], "unknown --model 'nobody'"),
+        (
+            None,
+            ["--map", "Cool", "--dataset", "d", "--map-out", "m.png", "--model", "nobody"],
+            "unknown --model 'nobody'",
+        ),
+        (None, ["--model", "nobody", "--map-out", "m.png"], "--model, --map-out: only with --map"),
     ],
 )
 def test_bad_input_is_one_line(content, extra, message, tmp_path, capsys) -> None:
