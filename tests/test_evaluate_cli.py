@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 
 from affnav_sb3.evaluate import main
@@ -26,3 +29,69 @@ def test_bad_input_is_one_line(flags, message, tmp_path) -> None:
         main(["--agent", "random", "--dataset", str(tmp_path / "none"), *flags])
     assert str(e.value).startswith(f"error: {message}") and "\n" not in str(e.value)
     assert not (tmp_path / "out").exists()  # refused before anything is written
+
+
+# ------------------------------------------------------------------- each option's effect
+@pytest.fixture(scope="module")
+def model(tiny_dataset, tmp_path_factory) -> str:
+    """A tiny trained model (a few updates: its sampled and greedy actions differ)."""
+    from affnav_sb3.train import build_parser, train
+
+    argv = ["--extractor", "rgb", "--dataset", str(tiny_dataset), "--detector", "gt"]
+    argv += ["--classifier", "none", "--encoder", "none", "-n", "64", "--n-envs", "2"]
+    argv += ["-params", "n_steps:16", "--eval-freq", "-1", "--save-freq", "-1", "--no-progress"]
+    argv += ["--num-threads", "1", "-f", str(tmp_path_factory.mktemp("logs"))]
+    return str(Path(train(build_parser().parse_args(argv))["run"]) / "final_model.zip")
+
+
+def _records(agent: str, dataset: Path, out: Path, *flags: str) -> list[dict]:
+    main(
+        ["--agent", agent, "--split", "val", "--dataset", str(dataset), "--episodes", "4"]
+        + ["--out", str(out), *flags]
+    )
+    return json.loads((out / "results.json").read_text())["episodes"]
+
+
+@pytest.mark.parametrize("agent", ["random", "MODEL"])
+def test_seed_gives_the_same_episodes_and_another_seed_others(agent, model, tiny_dataset, tmp_path):
+    agent = model if agent == "MODEL" else agent
+    a = _records(agent, tiny_dataset, tmp_path / "a", "--seed", "0")
+    assert a == _records(agent, tiny_dataset, tmp_path / "b", "--seed", "0")
+    assert a != _records(agent, tiny_dataset, tmp_path / "c", "--seed", "1")
+
+
+def test_deterministic_actions_do_not_depend_on_the_seed_or_the_envs(
+    model, tiny_dataset, tmp_path
+) -> None:
+    greedy = _records(model, tiny_dataset, tmp_path / "a", "--deterministic", "--seed", "0")
+    again = _records(model, tiny_dataset, tmp_path / "b", "--deterministic", "--seed", "1")
+    assert greedy == again
+    spread = [
+        _records(model, tiny_dataset, tmp_path / f"n{n}", "--deterministic", "--n-envs", str(n))
+        for n in (1, 3)
+    ]
+    assert spread == [greedy, greedy]
+
+
+@pytest.mark.parametrize("n_envs, made", [("1", 1), ("3", 3), (None, 4)])
+def test_n_envs_is_the_envs_stepped_together(
+    n_envs, made, model, tiny_dataset, tmp_path, monkeypatch
+):
+    import gymnasium as gym
+
+    kwargs, make = [], gym.make
+    monkeypatch.setattr(gym, "make", lambda *a, **k: kwargs.append(k) or make(*a, **k))
+    flags = [] if n_envs is None else ["--n-envs", n_envs]
+    _records(model, tiny_dataset, tmp_path / "out", *flags)  # 4 episodes: at most 4 envs
+    assert len(kwargs) == made
+
+
+@pytest.mark.parametrize("detector, want", [(None, "gt"), ("noisy", "noisy")])
+def test_detector_overrides_the_models(detector, want, model, tiny_dataset, tmp_path, monkeypatch):
+    import gymnasium as gym
+
+    kwargs, make = [], gym.make
+    monkeypatch.setattr(gym, "make", lambda *a, **k: kwargs.append(k) or make(*a, **k))
+    flags = [] if detector is None else ["--detector", detector]
+    _records(model, tiny_dataset, tmp_path / "out", *flags)
+    assert kwargs and {k["detector"] for k in kwargs} == {want}
