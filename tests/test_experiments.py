@@ -266,6 +266,11 @@ def test_a_damaged_run_is_set_aside_and_rerun_and_never_blocks_report(
     assert "--models lists RANDOM more than once; each runs once" in caplog.text
     assert "| RANDOM (floor) |" in (out / "tables.md").read_text()
     assert (out / "tables.md").read_text().count("| 2 |") == 1
+    # --tables 1 writes Table 1 alone, and --no-figures no figure.
+    assert "## Table 1" in (out / "tables.md").read_text()
+    assert "## Table 2" not in (out / "tables.md").read_text()
+    assert "## Table 3" not in (out / "tables.md").read_text()
+    assert not list(out.rglob("*.png"))
     run = out / "runs" / "RANDOM_s0.json"
     good = run.read_text()
     for kind, damage in DAMAGE.items():
