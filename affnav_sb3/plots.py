@@ -110,7 +110,12 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     try:
         check_run(args.run)
-        refs = dict(read_reference(path) for path in args.reference)
+        refs = {}
+        for path in args.reference:
+            agent, sr = read_reference(path)
+            if agent in refs:  # one line per agent: a second would silently replace the first
+                raise UsageError(f"--reference {path}: a second results.json of agent {agent!r}")
+            refs[agent] = sr
         check_out(args.out)  # last: it creates the output's folder
         try:
             out = learning_curve(args.run, args.out, refs)

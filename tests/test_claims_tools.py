@@ -140,6 +140,25 @@ def test_plots_draws_a_learning_curve(tmp_path) -> None:
     _png(tmp_path / "c.png")
 
 
+def test_plots_reference_lines_are_the_reference_agents_sr(tmp_path, monkeypatch, capsys) -> None:
+    from affnav_sb3 import plots
+
+    drawn = []
+    monkeypatch.setattr(plots, "learning_curve", lambda run, out, refs: drawn.append(refs) or out)
+    run = tmp_path / "run"
+    run.mkdir()
+    np.savez(run / "evaluations.npz", timesteps=[1], success_rate=[0.1], spl=[0.0])
+    refs = []
+    for agent, sr in (("random", 0.05), ("forward", 0.12), ("random", 0.07)):
+        refs.append(tmp_path / f"{agent}{len(refs)}.json")
+        refs[-1].write_text(json.dumps({"agent": agent, "summary": {"all": {"sr": sr}}}))
+    plots.main([str(run), "--reference", *map(str, refs[:2]), "--out", str(tmp_path / "c.png")])
+    assert drawn == [{"random": 0.05, "forward": 0.12}]
+    with pytest.raises(SystemExit):
+        plots.main([str(run), "--reference", *map(str, refs), "--out", str(tmp_path / "c.png")])
+    assert "a second results.json of agent 'random'" in capsys.readouterr().err
+
+
 def test_world_show_writes_the_map_and_views(tmp_path) -> None:
     out = _cli("affnav_sb3.world.show", "FloorPlan1", "--variant", "0", "--out", str(tmp_path))
     assert "wrote" in out.stdout

@@ -117,3 +117,21 @@ def test_records_are_pooled_by_model(tmp_path: Path) -> None:
         )
     pooled = read_records(sorted(tmp_path.glob("m*.json")))
     assert list(pooled) == ["Ours(ALL)"] and len(pooled["Ours(ALL)"]) == 8
+
+
+@pytest.mark.parametrize("model, want", [(None, "first"), ("second", "second")])
+def test_map_draws_the_stops_of_model(model, want, tmp_path, monkeypatch) -> None:
+    from affnav_sb3 import failures
+
+    drawn = []
+    monkeypatch.setattr(failures, "plot_map", lambda records, *a: drawn.append(records))
+    paths = []
+    for name, stop in (("first", "done"), ("second", "timeout")):
+        paths.append(tmp_path / f"{name}.json")
+        records = [{**r, "stopped_by": stop} for r in _records()]
+        paths[-1].write_text(json.dumps({"model": name, "test_sampled": records}))
+    argv = [*map(str, paths), "--out", str(tmp_path / "o.png"), "--map", "Cool"]
+    argv += ["--dataset", str(tmp_path), "--map-out", str(tmp_path / "m.png")]
+    main([*argv, *([] if model is None else ["--model", model])])
+    stop = {"first": "done", "second": "timeout"}[want]
+    assert len(drawn) == 1 and {r["stopped_by"] for r in drawn[0]} == {stop}
