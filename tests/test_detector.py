@@ -138,6 +138,27 @@ def test_a_killed_training_resumes_to_the_uninterrupted_weights(
     assert cut.with_suffix(".png").stat().st_size > 10_000
 
 
+@pytest.mark.parametrize(
+    "extra, same",
+    [(["--seed", "0"], True), (["--seed", "1"], False), (["--backbone", "ENCODER"], False)],
+)
+def test_seed_and_backbone_shape_the_training(tiny_dataset, frozen_nets, tmp_path, extra, same):
+    from affnav_sb3.perception.detector import load_detector_checkpoint
+    from affnav_sb3.perception.manipulation import checkpoint_sha256
+
+    base = tmp_path / "base.pt"
+    train_detector.main(_cli(tiny_dataset, base, "--epochs", "1", "--no-precompute"))
+    other = tmp_path / "other.pt"
+    extra = [str(frozen_nets["encoder"]) if a == "ENCODER" else a for a in extra]
+    # _cli's --backbone none comes first: a later --backbone replaces it.
+    train_detector.main(_cli(tiny_dataset, other, "--epochs", "1", "--no-precompute", *extra))
+    assert (other.read_bytes() == base.read_bytes()) is same
+    config = load_detector_checkpoint(other)["metrics"]["config"]
+    backbone = checkpoint_sha256(frozen_nets["encoder"]) if "--backbone" in extra else None
+    seed = int(extra[1]) if extra[0] == "--seed" else 0
+    assert config["backbone_sha256"] == backbone and config["seed"] == seed
+
+
 def _run_cli(args: list[str]) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "affnav_sb3.perception.train_detector", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
