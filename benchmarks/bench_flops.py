@@ -37,8 +37,8 @@ def flops_per_step(dataset: Path, ablation: str, batch: int = 64) -> tuple[float
     """(rollout forward, update forward + backward) FLOPs per sample of one model."""
     # Ground-truth detections: the FLOPs do not depend on them, and a fresh dataset has no
     # stored learned ones until the first learned-detector run writes them.
-    kwargs = {"dataset": str(dataset), "detector": "gt"}
-    env = make_train_env("AffNav/AffordanceNav-v0", batch, 0, kwargs, "vector")
+    env_kwargs = {"dataset": str(dataset), "detector": "gt"}
+    env = make_train_env("AffNav/AffordanceNav-v0", batch, 0, env_kwargs, "vector")
     kwargs = omg_policy_kwargs(dataset / "graph.json", ablation=ablation)
     model = A2C(AffNavPolicy, env, n_steps=1, policy_kwargs=kwargs, device="cpu")
     attach(model.policy.features_extractor, dataset, 64, progress=False)
