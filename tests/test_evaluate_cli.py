@@ -44,6 +44,16 @@ def model(tiny_dataset, tmp_path_factory) -> str:
     return str(Path(train(build_parser().parse_args(argv))["run"]) / "final_model.zip")
 
 
+@pytest.fixture
+def made_envs(monkeypatch) -> list[dict]:
+    """The kwargs of every env that ``gym.make`` builds during the test."""
+    import gymnasium as gym
+
+    kwargs, make = [], gym.make
+    monkeypatch.setattr(gym, "make", lambda *a, **k: kwargs.append(k) or make(*a, **k))
+    return kwargs
+
+
 def _records(agent: str, dataset: Path, out: Path, *flags: str) -> list[dict]:
     main(
         ["--agent", agent, "--split", "val", "--dataset", str(dataset), "--episodes", "4"]
@@ -75,23 +85,15 @@ def test_deterministic_actions_do_not_depend_on_the_seed_or_the_envs(
 
 @pytest.mark.parametrize("n_envs, made", [("1", 1), ("3", 3), (None, 4)])
 def test_n_envs_is_the_envs_stepped_together(
-    n_envs, made, model, tiny_dataset, tmp_path, monkeypatch
+    n_envs, made, model, tiny_dataset, tmp_path, made_envs
 ):
-    import gymnasium as gym
-
-    kwargs, make = [], gym.make
-    monkeypatch.setattr(gym, "make", lambda *a, **k: kwargs.append(k) or make(*a, **k))
     flags = [] if n_envs is None else ["--n-envs", n_envs]
     _records(model, tiny_dataset, tmp_path / "out", *flags)  # 4 episodes: at most 4 envs
-    assert len(kwargs) == made
+    assert len(made_envs) == made
 
 
 @pytest.mark.parametrize("detector, want", [(None, "gt"), ("noisy", "noisy")])
-def test_detector_overrides_the_models(detector, want, model, tiny_dataset, tmp_path, monkeypatch):
-    import gymnasium as gym
-
-    kwargs, make = [], gym.make
-    monkeypatch.setattr(gym, "make", lambda *a, **k: kwargs.append(k) or make(*a, **k))
+def test_detector_overrides_the_models(detector, want, model, tiny_dataset, tmp_path, made_envs):
     flags = [] if detector is None else ["--detector", detector]
     _records(model, tiny_dataset, tmp_path / "out", *flags)
-    assert kwargs and {k["detector"] for k in kwargs} == {want}
+    assert made_envs and {k["detector"] for k in made_envs} == {want}
