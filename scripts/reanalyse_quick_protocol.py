@@ -37,15 +37,24 @@ def load_runs(runs: Path, episodes: Path) -> dict[str, list[list[dict]]]:
     return out
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the script (see the module docstring).
+
+    :param argv: arguments (default: ``sys.argv[1:]``).
+    """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=Path("results/experiments/runs"))
     ap.add_argument(
         "--episodes", type=Path, default=Path("results/experiments/test_episodes_v1.json")
     )
     ap.add_argument("--out", type=Path, help="also write the lines to this file")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    for flag, path in (("--runs", args.runs), ("--episodes", args.episodes)):
+        if not path.exists():
+            ap.error(f"{flag} {path} does not exist")
     runs = load_runs(args.runs, args.episodes)
+    if "BASELINE" not in runs:
+        ap.error(f"no BASELINE runs in {args.runs}: every model is tested against them")
     lines = []
     for name in sorted(runs):
         if name == "BASELINE":

@@ -27,9 +27,16 @@ import gymnasium as gym
 import numpy as np
 
 from affnav_sb3.evaluate import ModelAgent, evaluate
-from affnav_sb3.experiments import DETECTION_READERS, run_folder_of, run_name
+from affnav_sb3.experiments import (
+    ALL_MODELS,
+    DETECTION_READERS,
+    extractor_of,
+    run_folder_of,
+    run_name,
+)
 from affnav_sb3.failures import manipulation_of, plot_map, plot_outcomes, shares
 from affnav_sb3.metrics import record_from_info
+from affnav_sb3.planning.problem import MANIPULATIONS
 
 
 def train_scene_records(
@@ -48,7 +55,7 @@ def train_scene_records(
     records = []
     for m in manipulations:
         affs = [a for a in offered if kinds.get(a) == m]
-        for _ in range(n):
+        for _ in range(n if affs else 0):  # a manipulation the training scenes do not offer
             obs, _ = env.reset(
                 seed=seed * 100_000 + len(records),
                 options={"affordance": affs[int(rng.integers(len(affs)))]},
@@ -63,22 +70,43 @@ def train_scene_records(
     return records
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the script (see the module docstring).
+
+    :param argv: arguments (default: ``sys.argv[1:]``).
+    """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, required=True, help="the experiments' --out folder")
     ap.add_argument("--dataset", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--models", nargs="+", default=["Ours(ALL)", "BASELINE"])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-episodes", type=int, default=60, help="per manipulation")
+    ap.add_argument("--train-episodes", type=int, default=60, help="per manipulation (>= 1)")
     ap.add_argument("--manipulations", nargs="+", default=["Cool", "Heat", "Put"])
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    # Everything is checked before the first evaluation, which takes minutes.
+    for m in args.manipulations:
+        if m not in MANIPULATIONS:
+            ap.error(f"unknown manipulation {m!r}; valid: {', '.join(MANIPULATIONS)}")
+    if args.train_episodes < 1:
+        ap.error(f"--train-episodes must be >= 1, got {args.train_episodes}")
+    if not (args.dataset.expanduser() / "manifest.json").is_file():
+        ap.error(f"no dataset at {args.dataset} (manifest.json missing)")
+    args.dataset = args.dataset.expanduser()
+    trained = [m for m in ALL_MODELS if extractor_of(m)]
+    runs = {}
+    for model in args.models:
+        if model not in trained:
+            ap.error(f"unknown model {model!r}; valid: {', '.join(trained)}")
+        name = run_name(model, args.seed, "learned" if model in DETECTION_READERS else "gt")
+        path = args.runs / "runs" / f"{name}.json"
+        zip_path = run_folder_of(args.runs, model, args.seed) / "best_model.zip"
+        if not (path.is_file() and zip_path.is_file()):
+            ap.error(f"no finished run of {model} seed {args.seed} in {args.runs} ({path.name})")
+        runs[model] = (name, json.loads(path.read_text()), zip_path)
     args.out.mkdir(parents=True, exist_ok=True)
     tests, summary = {}, {}
-    for model in args.models:
-        name = run_name(model, args.seed, "learned" if model in DETECTION_READERS else "gt")
-        zip_path = run_folder_of(args.runs, model, args.seed) / "best_model.zip"
-        run = json.loads((args.runs / "runs" / f"{name}.json").read_text())
+    for model, (name, run, zip_path) in runs.items():
         records = run["test_sampled"]
         if not all("stopped_by" in r for r in records):  # a run from before the end fields
             res = evaluate(str(zip_path), "test", args.dataset, None, None, 0, args.seed, False, 16)
@@ -92,14 +120,20 @@ def main() -> None:
         )
         summary[model] = {"test": shares(records), "train scenes": shares(train)}
         for m in args.manipulations:
-            print(
-                f"{model:10s} {m:5s} SR test {100 * summary[model]['test'][m]['success']:5.1f}  "
-                f"train scenes {100 * summary[model]['train scenes'][m]['success']:5.1f}"
-            )
+            sr = "  ".join(f"{k} {_pct(summary[model][k][m]['success'])}" for k in summary[model])
+            print(f"{model:10s} {m:5s} SR {sr}")
     plot_outcomes(tests, args.out / "outcomes.png")
-    plot_map(tests[args.models[0]], "Cool", args.dataset, args.out / "cool_map.png")
+    first = tests[args.models[0]]
+    if any(r["manipulation"] == "Cool" for r in first):
+        plot_map(first, "Cool", args.dataset, args.out / "cool_map.png")
+    else:  # a test file without Cool episodes (a small preset)
+        print(f"no Cool test episodes of {args.models[0]}: no cool_map.png")
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(f"wrote {args.out}")
+
+
+def _pct(share: float) -> str:
+    return "    –" if np.isnan(share) else f"{100 * share:5.1f}"  # nan: no such episodes
 
 
 if __name__ == "__main__":

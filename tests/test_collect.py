@@ -225,3 +225,33 @@ def test_ray_runs_the_same_per_scene_task():
     finally:
         ray.shutdown()  # else its workers hold the cores for the rest of the session
     assert via_ray["record"] == mine_scene(task)["record"]
+
+
+def test_seed_picks_other_variants_of_the_same_floorplans():
+    # --seed reaches the build settings (tests/test_hardening.py refuses a resume under another
+    # one); here, what it changes: the variants of every floorplan, none shared.
+    first, other = preset_scenes("tiny", 0), preset_scenes("tiny", 3)
+    assert [(fp, split) for fp, _, split in first] == [(fp, split) for fp, _, split in other]
+    assert {v for _, v, _ in first}.isdisjoint({v for _, v, _ in other})
+
+
+@pytest.mark.parametrize(
+    "flags, rendered",
+    [([], []), (["--frames"], [([64], 1)]), (["--frames", "64", "--workers", "2"], [([64], 2)])],
+)
+def test_frames_renders_the_sizes_asked_for(flags, rendered, tiny_dataset, tmp_path, monkeypatch):
+    import affnav_sb3.collect as collect_mod
+
+    copy = _dataset_copy(tiny_dataset, tmp_path / "copy")
+    # The fixture's 64-px frames: verified, not rendered again (a render takes minutes).
+    shutil.copytree(tiny_dataset / "frames", copy / "frames")
+    before = sorted(p.name for p in (copy / "frames").iterdir())
+    calls, real = [], collect_mod.render_frames
+    monkeypatch.setattr(
+        collect_mod,
+        "render_frames",
+        lambda root, sizes, workers=1: calls.append((sizes, workers)) or real(root, sizes, workers),
+    )
+    collect_mod.main(["--preset", "tiny", "--out", str(copy), "--resume", "--no-detector", *flags])
+    assert calls == rendered
+    assert sorted(p.name for p in (copy / "frames").iterdir()) == before

@@ -288,3 +288,25 @@ def test_the_checkpoint_is_the_same_bytes_from_a_dataset_at_another_path(tiny_da
     assert payload["metrics"]["dataset_manifest_sha256"] == sha256_file(
         tiny_dataset / "manifest.json"
     )
+
+
+def test_cli_encoder_freezes_the_classifiers_backbone(tiny_dataset, tmp_path):
+    from affnav_sb3.perception.manipulation import random_classifier, save_classifier
+    from affnav_sb3.perception.train_landscape import main
+
+    clf = random_classifier(5)
+    path = save_classifier(clf, tmp_path / "clf.pt")
+    small = ["--frames", "8", "--val-frames", "4", "--epochs", "1", "--batch-size", "4", "--quiet"]
+    main(["--dataset", str(tiny_dataset), "--out", str(tmp_path / "ls.pt"), *small])
+    main(
+        ["--dataset", str(tiny_dataset), "--out", str(tmp_path / "frozen.pt"), *small]
+        + ["--encoder", str(path)]
+    )
+    trained, frozen = (LS.load_landscape(tmp_path / n) for n in ("ls.pt", "frozen.pt"))
+    assert frozen.frozen_encoder and not trained.frozen_encoder
+    assert LS.load_landscape_checkpoint(tmp_path / "frozen.pt")["metrics"]["encoder"] == (
+        sha256_file(path)
+    )
+    for k, v in clf.backbone.state_dict().items():
+        assert th.equal(frozen.encoder.state_dict()[k], v), k
+    assert not th.equal(trained.encoder.stem[0].weight, clf.backbone.stem[0].weight)
