@@ -471,16 +471,22 @@ def make_spec(
         policy = POLICIES["recurrent_ppo"]
     # The env id's own backend (AffordanceNavLive-v0 registers live) unless one is given.
     fields.setdefault("backend", ENV_IDS.get(env, {}).get("backend", "cache"))
-    return RunSpec(
-        algo=algo,
-        env=env,
-        policy=policy,
-        policy_kwargs=hp.pop("policy_kwargs", "{}"),
-        hyperparams=hp,
-        n_envs=from_yaml_envs if n_envs is None else n_envs,
-        n_timesteps=int(float(from_yaml_steps)) if n_timesteps is None else n_timesteps,
-        **fields,
-    )
+    try:
+        return RunSpec(
+            algo=algo,
+            env=env,
+            policy=policy,
+            policy_kwargs=hp.pop("policy_kwargs", "{}"),
+            hyperparams=hp,
+            n_envs=from_yaml_envs if n_envs is None else n_envs,
+            n_timesteps=int(float(from_yaml_steps)) if n_timesteps is None else n_timesteps,
+            **fields,
+        )
+    except UsageError as e:
+        # RunSpec checks policy_kwargs; only here is it known which file or flag gave them.
+        where = " (in -params)" if "policy_kwargs" in params else f" (in {path}; fix that value)"
+        lines = [x + where if x.startswith("policy_kwargs") else x for x in str(e).splitlines()]
+        raise UsageError("\n".join(lines)) from None
 
 
 # ---------------------------------------------------------------------- resume and config.yml

@@ -21,6 +21,7 @@ from affnav_sb3.perception.calibration import calibration_for, fit_platt
 from affnav_sb3.spec import make_spec
 from affnav_sb3.train import build_parser, spec_from_args, train
 
+ENV_ID = "AffNav/AffordanceNav-v0"
 UNTRAINED = ["--classifier", "none", "--encoder", "none", "--features", "live", "--detector", "gt"]
 TINY = ["-n", "64", "--n-envs", "2", "--eval-freq", "32", "--eval-episodes", "2"]
 TINY += ["--save-freq", "-1", "--num-threads", "1", "--no-progress", "-params", "n_steps:16"]
@@ -43,7 +44,7 @@ RISING_WITH_A_SPIKE = list(np.linspace(0.2, 0.4, 20) + 0.15 * (np.arange(20) == 
         ([0.1, 0.3, *([0.40] * 13), *([0.412] * 5)], 2.0, True),  # ... within 2
         ([0.1, 0.5, *([0.30] * 18)], 1.0, True),  # peaked early, then fell: flat
         ([0.40] * 19, 1.0, False),  # fewer than 20 evaluations: never flat
-        ([0.40] * 20, 0.0, False),  # 0 turns the rule off
+        ([0.40] * 15 + [0.30] * 5, 0.0, False),  # 0 turns the rule off (it falls: else flat)
         (BASELINE_BENCH, 1.0, False),  # 10 evaluations: too few
         (BASELINE_BENCH + [0.375] * 10, 1.0, True),  # then a plateau: flat
         (RISING_WITH_A_SPIKE, 1.0, False),  # one lucky evaluation does not stop a rising curve
@@ -148,12 +149,42 @@ def test_calibration_fit_is_stored_and_tied_to_its_checkpoint(tiny_dataset, froz
     stored = tmp_path / "clf.calibration.json"
     assert json.loads(stored.read_text()) == fit and fit["val_frames"] > 0
     assert fit["nll_calibrated"] <= fit["nll_raw"] + 1e-9  # the fit never makes val NLL worse
+    # A stored fit of this checkpoint is read, not fitted again (a marked scale comes back) ...
+    stored.write_text(json.dumps({**fit, "scale": [7.0] * len(fit["scale"])}))
+    assert calibration_for(tiny_dataset, clf)["scale"] == [7.0] * len(fit["scale"])
+    # ... and one of another checkpoint is fitted again, and replaced.
     stored.write_text(json.dumps({**fit, "classifier_sha256": "another"}))
-    assert calibration_for(tiny_dataset, clf)["classifier_sha256"] == fit["classifier_sha256"]
+    assert calibration_for(tiny_dataset, clf) == fit == json.loads(stored.read_text())
 
 
 def test_gradient_clipping_defaults_to_savn() -> None:
     assert make_spec("a2c").hyperparams["max_grad_norm"] == 100.0
+
+
+def _grad_norm(model) -> float:
+    """The norm of the gradient the last update applied (SB3 leaves it, clipped, on the
+    parameters: ``zero_grad`` runs before the next backward, not after the step)."""
+    grads = [p.grad.norm() for p in model.policy.parameters() if p.grad is not None]
+    return float(th.linalg.vector_norm(th.stack(grads)))
+
+
+def test_gradient_clipping_is_recorded_and_bounds_the_update(tiny_dataset, tmp_path) -> None:
+    from stable_baselines3 import A2C
+
+    from affnav_sb3.envs.vector import make_train_env
+
+    argv = ["--dataset", str(tiny_dataset), "-f", str(tmp_path), *UNTRAINED, *TINY]
+    run = Path(train(build_parser().parse_args([*argv, "max_grad_norm:0.001"]))["run"])
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert config["spec"]["hyperparams"]["max_grad_norm"] == 0.001
+    env = make_train_env(ENV_ID, 2, 0, {"dataset": str(tiny_dataset), "detector": "gt"})
+    model = A2C.load(run / "final_model.zip", env=env, device="cpu")
+    assert model.max_grad_norm == 0.001
+    model.learn(model.n_steps * model.n_envs)  # one update
+    assert _grad_norm(model) <= 0.001 * (1 + 1e-4)
+    model.max_grad_norm = 100.0  # SAVN's: the next update is left as it is
+    model.learn(model.n_steps * model.n_envs)
+    assert 0.01 < _grad_norm(model) < 100.0
 
 
 # ------------------------------------------------------------------------- refusals, as a table
@@ -223,6 +254,7 @@ def test_a_config_from_before_the_options_still_resumes(tiny_dataset, tmp_path) 
     (tmp_path / "config.yml").write_text(yaml.safe_dump({"spec": spec}))
     old = stored_spec(tmp_path / "config.yml")
     assert isinstance(old, RunSpec) and old.adjacency == "binary" and old.stop_when_flat == 0.0
+    assert old.branch_norm is False and old.probabilities == "raw"  # the paper's, as made then
 
 
 def test_a_flat_run_stops_before_its_budget(tiny_dataset, tmp_path) -> None:

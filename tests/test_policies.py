@@ -47,6 +47,10 @@ def test_bf16_is_saved_with_the_policy(tiny_dataset, tmp_path):
     model = _model(tiny_dataset, True, table=False)
     model.save(tmp_path / "m.zip")
     assert A2C.load(tmp_path / "m.zip", device="cpu").policy.bf16 is True
+    # The policy on its own (``policy.save``) keeps only its constructor parameters: bf16 must be
+    # one of them, where A2C.load above rebuilds it from the model's policy_kwargs.
+    model.policy.save(tmp_path / "policy.pt")
+    assert AffNavPolicy.load(tmp_path / "policy.pt", device="cpu").bf16 is True
 
 
 def test_an_unread_frame_is_left_out_and_changes_nothing(tiny_dataset):

@@ -36,13 +36,24 @@ def _chi2(counts: Counter, expected: dict[str, float]) -> float:
     return sum((counts.get(k, 0) - n * p) ** 2 / (n * p) for k, p in expected.items())
 
 
+def _choices(env: AffordanceNavEnv, name: str) -> list[str]:
+    """The affordances an episode in train scene ``name`` can ask, from the dataset itself
+    (not the env's own tables): the training affordances it has targets of and a start for."""
+    rec = env.data.scenes[name]
+    return [a for a in rec["targets"] if a in env.data.affordances and has_start(rec, a)]
+
+
+def _affording(env: AffordanceNavEnv, affordance: str) -> set[str]:
+    """The train scenes where an episode can ask ``affordance``."""
+    return {n for n in env.scene_names if affordance in _choices(env, n)}
+
+
 def _scene_frequencies(env: AffordanceNavEnv) -> dict[str, float]:
     """The manipulation frequencies of sampling="scene": a scene uniformly, then one of its
     affordances uniformly."""
     freq: Counter = Counter()
     for name in env.scene_names:
-        rec = env.data.scenes[name]
-        choices = [a for a in rec["targets"] if a in env.data.affordances and has_start(rec, a)]
+        rec, choices = env.data.scenes[name], _choices(env, name)
         for a in choices:
             freq[rec["affordance_pairs"][a][0]] += 1 / len(choices) / len(env.scene_names)
     return dict(freq)
@@ -73,7 +84,7 @@ def test_scene_sampling_is_the_old_rule_draw_for_draw(tiny_dataset) -> None:
     rng, _ = seeding.np_random(11)
     for ep in got:
         name = env.scene_names[int(rng.integers(len(env.scene_names)))]
-        choices = env._train_choices[name]
+        choices = _choices(env, name)
         aff = choices[int(rng.integers(len(choices)))]
         ref = sample_episode(env.data.scenes[name], aff, rng, with_nearest=False)
         assert (ep["scene"], ep["affordance"], ep["start"]) == (name, aff, ref["start"])
@@ -89,14 +100,18 @@ def test_balanced_sampling_draws_affordances_then_scenes_uniformly(tiny_dataset)
     draws = _draws(env, RESETS, seed=3)
     # Within a manipulation, each affordance is drawn about equally often (the scenes afford
     # different numbers of them; sampling by scene would favour the scenes' common ones).
+    kinds = {
+        a: p[0] for rec in env.data.scenes.values() for a, p in rec["affordance_pairs"].items()
+    }
+    offered = {a for n in env.scene_names for a in _choices(env, n)}
     for m in ("Put", "Store"):
-        affs = env._manip_affs[m]
+        affs = sorted(a for a in offered if kinds[a] == m)
         counts = Counter(e["affordance"] for e in draws if e["manipulation"] == m)
         assert set(counts) == set(affs), (m, counts)
         assert _uniform_p(counts, affs) > 0.001, (m, counts)
     # Within an affordance, each scene that affords it is drawn about equally often: one
     # chi-square pooled over the affordances of several scenes (a few draws each).
-    shared = {a: names for a, names in env._aff_scenes.items() if len(names) > 1}
+    shared = {a: names for a in offered if len(names := sorted(_affording(env, a))) > 1}
     assert shared  # the tiny data have affordances of several scenes
     stat = dof = 0
     for a, names in shared.items():
@@ -106,7 +121,7 @@ def test_balanced_sampling_draws_affordances_then_scenes_uniformly(tiny_dataset)
             dof += len(names) - 1
     assert chi2.sf(stat, dof) > 0.001, (stat, dof)
     # Every affordance's episodes come from scenes that afford it.
-    assert all(e["scene"] in env._aff_scenes[e["affordance"]] for e in draws)
+    assert all(e["scene"] in _affording(env, e["affordance"]) for e in draws)
 
 
 @pytest.mark.parametrize("sampling", SAMPLINGS)
@@ -127,7 +142,7 @@ def test_affordance_option_works_with_either_sampling(tiny_dataset, sampling: st
         env.reset(options={"affordance": aff})
         assert env.episode["affordance"] == aff
         scenes.add(env.episode["scene"])
-    assert scenes == set(env._aff_scenes[aff])
+    assert scenes == _affording(env, aff)
     with pytest.raises(ValueError, match="No train scene affords 'heat bred'"):
         env.reset(options={"affordance": "heat bred"})
 

@@ -112,8 +112,7 @@ def test_bad_yaml_values_name_the_file(yaml_entry: str, line: str, tmp_path: Pat
     with pytest.raises(UsageError) as e:
         _cli("-conf", str(conf))
     assert str(e.value).startswith(line), str(e.value)
-    if "(in " in line:
-        assert str(conf) in str(e.value) and "fix that value" in str(e.value)
+    assert str(e.value).endswith(f"(in {conf}; fix that value)"), str(e.value)
 
 
 @pytest.mark.parametrize(
@@ -128,6 +127,13 @@ def test_bad_yaml_values_name_the_file(yaml_entry: str, line: str, tmp_path: Pat
 def test_bad_params_values_are_refused(params: list[str], line: str) -> None:
     with pytest.raises(UsageError, match=line.replace("(", r"\(").replace(")", r"\)")):
         _cli("-params", *params)
+
+
+def test_bad_policy_kwargs_in_params_name_the_flag() -> None:
+    with pytest.raises(UsageError) as e:
+        _cli("-params", "policy_kwargs:5")
+    (line,) = str(e.value).splitlines()
+    assert line.startswith("policy_kwargs 5: must be a mapping") and line.endswith("(in -params)")
 
 
 # ----------------------------------------------------------------------------- resume

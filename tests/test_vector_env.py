@@ -66,17 +66,31 @@ def test_vector_env_equals_dummy_vec_env_step_for_step(tiny_dataset, split, dete
     vec.close()
 
 
-def test_vector_env_keeps_the_gym_env_state_in_step(tiny_dataset):
-    """The envs inside hold the batched state, so env_method and get_attr read the truth."""
+def test_get_attr_and_env_method_see_the_batched_state(tiny_dataset):
+    """The envs inside hold the batched state, so get_attr reads the truth, and a reset through
+    env_method is where the next batched step starts from (as in DummyVecEnv)."""
     kwargs = {"dataset": str(tiny_dataset), "detector": "gt"}
     vec = make_train_env(ENV_ID, 3, 0, kwargs, vec_env="vector")
+    ref = make_train_env(ENV_ID, 3, 0, kwargs, vec_env="dummy")
     vec.reset()
+    ref.reset()
+    moves = np.zeros(3, dtype=np.int64)  # MoveAhead only: no episode ends
     for _ in range(40):
-        vec.step(np.zeros(3, dtype=np.int64))  # MoveAhead only: no episode ends
-    for env in vec.envs:
-        assert env.path_length == 40
-        assert len(env.trajectory) == 41
-        assert env.trajectory[-1] == env.grid.decode(env.state)[0]
+        vec.step(moves)
+        ref.step(moves)
+    for name in ("state", "path_length"):
+        assert vec.get_attr(name) == ref.get_attr(name), name
+    assert vec.get_attr("path_length") == [40, 40, 40]
+    for e in (vec, ref):
+        e.env_method("reset", seed=5, indices=[1])
+    assert vec.get_attr("state") == ref.get_attr("state")
+    turns = np.array([0, 2, 2], dtype=np.int64)
+    (o_vec, r_vec, *_), (o_ref, r_ref, *_) = vec.step(turns), ref.step(turns)
+    for key in o_ref:
+        assert np.array_equal(o_vec[key], o_ref[key]), key
+    assert np.array_equal(r_vec, r_ref)
+    vec.close()
+    ref.close()
 
 
 @pytest.mark.parametrize(
@@ -90,6 +104,13 @@ def test_vector_env_keeps_the_gym_env_state_in_step(tiny_dataset):
 def test_vector_env_refuses_what_it_cannot_batch(tiny_dataset, kwargs, vec_env, message):
     with pytest.raises(ValueError, match=message):
         make_train_env(ENV_ID, 2, 0, {"dataset": str(tiny_dataset), **kwargs}, vec_env=vec_env)
+
+
+@pytest.mark.parametrize("kwargs", [{"backend": "live"}, {"extra_keys": ("segmentation",)}])
+def test_the_vector_env_class_refuses_what_it_cannot_batch(tiny_dataset, kwargs):
+    # Built directly, not through make_train_env (which refuses first).
+    with pytest.raises(ValueError, match="batches the cache backend with no extra keys"):
+        AffordanceNavVecEnv(2, {"dataset": str(tiny_dataset), **kwargs})
 
 
 def test_auto_picks_the_vector_env_only_where_it_applies(tiny_dataset):
@@ -121,8 +142,11 @@ def test_nearest_targets_is_the_set_at_the_shortest_distance(tiny_dataset):
             targets = sorted(targets)
             for start in rng.integers(grid.n_states, size=5).tolist():
                 dist = grid.distances_from(start)
-                per_target = [int(dist[grid.states_at([t])].min()) for t in targets]
-                best = min(per_target)
+                # -1 marks an unreachable state: a target reached by none of its states is
+                # never among the nearest.
+                reach = [dist[grid.states_at([t])] for t in targets]
+                per_target = [int(d[d >= 0].min()) if (d >= 0).any() else None for d in reach]
+                best = min(d for d in per_target if d is not None)
                 expected = [t for t, d in zip(targets, per_target, strict=True) if d == best]
                 assert nearest_targets(grid, start, targets) == expected
                 checked += 1
