@@ -474,6 +474,14 @@ def _strided_counts(root: Path, scenes: list[str], types: list[str], step: int) 
         return covisibility_counts(copy, types, scenes)
 
 
+def test_visibility_threshold_is_the_classifiers() -> None:
+    # The dataset layer cannot import perception (DESIGN.md's one-way flow): the two copies of
+    # "an object is in view" must agree.
+    from affnav_sb3.perception.train_manipulation import MIN_OBJECT_PIXELS
+
+    assert MIN_PIXELS == MIN_OBJECT_PIXELS
+
+
 def test_object_prior_is_symmetric_deterministic_and_non_trivial(prior_scenes) -> None:
     root, scenes, types = prior_scenes
     prior = object_prior(root, types, scenes)
@@ -484,7 +492,14 @@ def test_object_prior_is_symmetric_deterministic_and_non_trivial(prior_scenes) -
     seen = covisibility_counts(root, types, scenes).diagonal() > 0
     assert prior[seen].sum(1).min() >= 1  # every type seen in these scenes is linked
     assert not prior[~seen].any()  # a type never seen has no edge
-    assert 0 < prior.sum() < seen.sum() * (seen.sum() - 1) / 2  # not empty, not complete
+    assert 0 < prior.sum() / 2 < seen.sum() * (seen.sum() - 1) / 2  # edges: not none, not all
+    # The rule, written out (module docstring): at least 3 co-visible views, and at least 40%
+    # of the views of the rarer of the two types.
+    co = covisibility_counts(root, types, scenes)
+    views = np.diag(co)
+    rule = (co >= 3) & (co >= 0.4 * np.minimum(views[:, None], views[None, :]))
+    np.fill_diagonal(rule, False)
+    assert np.array_equal(prior, rule.astype(np.float32))
     # A bedroom and a bathroom: their own types are never in one view, so never linked.
     own = []
     for name in scenes:
@@ -492,8 +507,9 @@ def test_object_prior_is_symmetric_deterministic_and_non_trivial(prior_scenes) -
         own.append({types.index(o["type"]) for o in record["objects"]})
     only_a, only_b = sorted(own[0] - own[1]), sorted(own[1] - own[0])
     assert only_a and only_b and not prior[np.ix_(only_a, only_b)].any()
-    # A stricter share never adds an edge.
-    assert np.all(object_prior(root, types, scenes, min_share=0.8) <= prior)
+    # A stricter share never adds an edge, and here removes some.
+    strict = object_prior(root, types, scenes, min_share=0.8)
+    assert np.all(strict <= prior) and strict.sum() < prior.sum()
     # It fits the extractor as plain data.
     ext = ObjNavExtractor(
         contract_space(),

@@ -7,6 +7,7 @@ RNG alone."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -167,10 +168,10 @@ def test_config_records_the_git_commit(base_run) -> None:
     package = Path(affnav_sb3.__file__).resolve().parent
     git = subprocess.run(["git", "rev-parse", "HEAD"], cwd=package, capture_output=True, text=True)
     want = git.stdout.strip() if git.returncode == 0 else None
+    if want is None:
+        pytest.skip("the package is not in a git checkout")
     cfg = yaml.safe_load((base_run / "config.yml").read_text())
-    assert cfg["git_commit"] == want
-    if want is not None:
-        assert len(want) == 40
+    assert re.fullmatch(r"[0-9a-f]{40}", cfg["git_commit"]) and cfg["git_commit"] == want
 
 
 def test_env_steps_per_second_is_logged(base_run) -> None:

@@ -39,6 +39,7 @@ def test_rows_keep_the_highest_confidence_box_per_type_and_drop_low_scores():
     heat = th.full((1, 3, 16, 16), -10.0)
     heat[0, 0, 2, 3] = 1.0  # two Microwave peaks: the stronger one at (row 8, col 10) wins
     heat[0, 0, 8, 10] = 3.0
+    heat[0, 0, 8, 11] = 2.5  # the strong peak's neighbour: not a local maximum, never listed
     heat[0, 1, 5, 5] = -4.0  # Toaster below the 0.05 score threshold: absent
     box = th.zeros((1, 4, 16, 16))  # centre offset 0.5 (sigmoid 0), size e^0 = 1 cell
     _fixed_outputs(model, heat, box)
@@ -47,7 +48,8 @@ def test_rows_keep_the_highest_confidence_box_per_type_and_drop_low_scores():
     np.testing.assert_allclose(rows[0, 1:], [10 / 16, 8 / 16, 11 / 16, 9 / 16], atol=1e-6)
     assert not rows[1].any() and not rows[2].any()
     dets = model.detections(th.zeros((1, 3, 64, 64), dtype=th.uint8), k=2)[0]
-    assert list(dets[0]) == [0, 0] and dets[1][0] > dets[1][1]  # both local maxima, in order
+    assert list(dets[0]) == [0, 0]  # the two Microwave peaks, in order; not the neighbour
+    np.testing.assert_allclose(dets[1], 1 / (1 + np.exp(-np.array([3.0, 1.0]))), rtol=1e-5)
 
 
 def test_coco_metrics_perfect_shifted_and_missed():
@@ -126,8 +128,17 @@ def test_a_killed_training_resumes_to_the_uninterrupted_weights(
     with pytest.raises(KeyboardInterrupt):
         train_detector.main(_cli(tiny_dataset, cut, "--epochs", "2", "--no-precompute"))
     assert (tmp_path / "cut.pt.partial").is_file() and not cut.exists()
-    monkeypatch.setattr(train_detector, "evaluate", real)
+    resumed = {"n": 0}
+
+    def counted(*a, **k):
+        resumed["n"] += 1
+        return real(*a, **k)
+
+    monkeypatch.setattr(train_detector, "evaluate", counted)
     train_detector.main(_cli(tiny_dataset, cut, "--epochs", "2", "--no-precompute"))
+    # Epoch 2 and the final report only: a restart from scratch would evaluate epoch 1 again
+    # (and, seeded, reach the same bytes, so the bytes alone cannot tell a resume).
+    assert resumed["n"] == calls["n"] == 2
     assert not (tmp_path / "cut.pt.partial").exists()
     a, b = load_detector(whole).state_dict(), load_detector(cut).state_dict()
     assert all(th.equal(a[k], b[k]) for k in a)
@@ -152,7 +163,10 @@ def test_seed_and_backbone_shape_the_training(tiny_dataset, frozen_nets, tmp_pat
     extra = [str(frozen_nets["encoder"]) if a == "ENCODER" else a for a in extra]
     # _cli's --backbone none comes first: a later --backbone replaces it.
     train_detector.main(_cli(tiny_dataset, other, "--epochs", "1", "--no-precompute", *extra))
-    assert (other.read_bytes() == base.read_bytes()) is same
+    # The weights, not the files: a checkpoint records its config, so the bytes of two runs
+    # differ whenever a flag's value does, whatever the training did with it.
+    a, b = load_detector(base).state_dict(), load_detector(other).state_dict()
+    assert all(th.equal(a[k], b[k]) for k in a) is same
     config = load_detector_checkpoint(other)["metrics"]["config"]
     backbone = checkpoint_sha256(frozen_nets["encoder"]) if "--backbone" in extra else None
     seed = int(extra[1]) if extra[0] == "--seed" else 0
@@ -185,8 +199,9 @@ def test_bad_checkpoints_get_one_line(change, message, tiny_dataset, tmp_path):
 
     path = tmp_path / "det.pt"
     if change is None:
-        with pytest.raises(ValueError, match=message):
+        with pytest.raises(ValueError, match=message) as e:
             LearnedDetections(Dataset.load(tiny_dataset), path)
+        assert "\n" not in str(e.value) and str(path) in str(e.value)
         return
     _retagged(tiny_dataset / "detector.pt", path, **change)
     if "tools" in change:  # one case as users meet it: a fresh interpreter, no traceback

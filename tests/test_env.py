@@ -157,9 +157,12 @@ def test_reward_and_termination(tiny_dataset):
 def test_truncation_is_configurable(tiny_dataset):
     env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, max_steps=7)
     env.reset(seed=0)
+    ends = []
     for _ in range(7):
         _, _, term, trunc, info = env.step(1)  # rotating never ends an episode
-    assert trunc and not term and info["is_success"] is False
+        ends.append((term, trunc))
+    assert ends == [(False, False)] * 6 + [(False, True)]  # at the 7th step, not before
+    assert info["is_success"] is False
 
 
 def test_fuzz_random_actions_stay_reachable(tiny_dataset):
@@ -190,16 +193,27 @@ def test_render_side_by_side(tiny_dataset):
 
 
 def test_detector_noise_and_extra_keys(tiny_dataset):
-    env = gym.make(
-        "AffNav/AffordanceNavLive-v0",
-        dataset=tiny_dataset,
-        extra_keys=("depth", "segmentation"),
-        detector="noisy",
-        detector_noise={"miss_rate": 1.0},
-    )
-    obs, _ = env.reset(seed=0)
-    assert obs["depth"].shape == (64, 64) and obs["segmentation"].shape == (64, 64)
-    assert not obs["detections"].any()
+    def make(**kwargs):
+        return gym.make(
+            "AffNav/AffordanceNavLive-v0",
+            dataset=tiny_dataset,
+            extra_keys=("depth", "segmentation"),
+            **kwargs,
+        )
+
+    gt = make(detector="gt")
+    # A start whose view shows a tool, so that dropping every detection is visible.
+    seed = next(k for k in range(100) if gt.reset(seed=k)[0]["detections"][:, 0].any())
+    truth, _ = gt.reset(seed=seed)
+    noisy, _ = make(detector="noisy", detector_noise={"miss_rate": 1.0}).reset(seed=seed)
+    assert not noisy["detections"].any()
+    assert np.array_equal(noisy["rgb"], truth["rgb"])  # the same view, its detections dropped
+    assert truth["depth"].shape == (64, 64) and (truth["depth"] > 0).any()
+    seg = truth["segmentation"]
+    assert seg.shape == (64, 64) and seg.min() >= -1
+    # The tool types the pixels show include every type the ground-truth detector reports.
+    seen = set(np.unique(seg[seg >= 0]).astype(int).tolist())
+    assert set(np.flatnonzero(truth["detections"][:, 0]).tolist()) <= seen
 
 
 @pytest.mark.parametrize(

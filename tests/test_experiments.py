@@ -73,6 +73,13 @@ def test_smoke_protocol_end_to_end_and_skips_finished_runs(tiny_dataset, tmp_pat
     (out / "runs" / "BASELINE_s0.json").unlink()
     config = logs / "a2c/AffNav-AffordanceNav-v0_1/config.yml"
     first = config.stat().st_mtime_ns
+    main([*argv[:-3], "BASELINE"])  # the same flags: only the stamp says it is another's
+    assert config.stat().st_mtime_ns != first
+    assert (logs / "config_hash").read_text().strip() == training_hash(
+        "BASELINE", 0, PROTOCOLS["smoke"], tiny_dataset
+    )
+    (out / "runs" / "BASELINE_s0.json").unlink()
+    first = config.stat().st_mtime_ns
     main([*argv[:-3], "BASELINE", "--n-envs", "3"])  # --n-envs: every run's training envs
     assert config.stat().st_mtime_ns != first and "  n_envs: 3\n" in config.read_text()
     assert (logs / "config_hash").read_text().strip() == training_hash(
@@ -231,6 +238,7 @@ def test_bad_input_is_one_line(flags, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main([*flags, "--out", str(tmp_path)] if "--out" not in flags else flags)
     assert str(e.value).startswith("error: " + message.replace("FILE", str(tmp_path / "FILE")))
+    assert "\n" not in str(e.value)
 
 
 def test_evaluate_out_file_is_one_line(tmp_path):
@@ -264,6 +272,7 @@ def test_a_damaged_run_is_set_aside_and_rerun_and_never_blocks_report(
     # A repeated model runs once: two seeds, not four (nor one file counted twice).
     main([*argv, "--models", "RANDOM", "RANDOM", "--detectors", "gt", "gt"])
     assert "--models lists RANDOM more than once; each runs once" in caplog.text
+    assert "--detectors lists gt more than once; each runs once" in caplog.text
     assert "| RANDOM (floor) |" in (out / "tables.md").read_text()
     assert (out / "tables.md").read_text().count("| 2 |") == 1
     # --tables 1 writes Table 1 alone, and --no-figures no figure.
@@ -386,8 +395,14 @@ def test_fig5_on_both_axes_and_the_outcomes_figure_from_hand_made_runs(tmp_path)
     ended = {"manipulation": "Heat", "success": False, "stopped_by": "done"}
     ended |= {"position": 3, "distance_left": 2}
     runs = {"A": [{"curve": curve, "test_sampled": [ended]}], "RANDOM": [{"summary": {}}]}
-    names = [p.name for p in write_fig5(tmp_path, runs)]
-    assert names == ["fig5a.png", "fig5b.png", "fig5a_steps.png", "fig5b_steps.png"]
+    paths = write_fig5(tmp_path, runs)
+    assert [p.name for p in paths] == [
+        "fig5a.png",
+        "fig5b.png",
+        "fig5a_steps.png",
+        "fig5b_steps.png",
+    ]
+    assert all(p.stat().st_size > 0 for p in paths)  # drawn, not only named
     older = {"A": [{"curve": {k: v for k, v in curve.items() if k != "episodes"}}]}
     assert [p.name for p in write_fig5(tmp_path, older)] == ["fig5a.png", "fig5b.png"]
     assert write_outcomes(tmp_path, runs) == tmp_path / "outcomes.png"

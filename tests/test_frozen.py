@@ -143,11 +143,17 @@ def test_float16_rows_equal_float32_rows_and_are_never_misread(
 
 
 def test_features_table_fp16_is_what_the_model_trains_and_evaluates_on(
-    tiny_dataset, tmp_path
+    tiny_dataset, tmp_path, monkeypatch
 ) -> None:
+    import affnav_sb3.train as train_mod
     from affnav_sb3.evaluate import ModelAgent
 
+    trained_on, real = [], train_mod.attach
+    monkeypatch.setattr(
+        train_mod, "attach", lambda *a, **k: trained_on.append(a[5]) or real(*a, **k)
+    )
     run = _train(tiny_dataset, tmp_path, *UNTRAINED, "--detector", "gt", "--features", "table-fp16")
+    assert trained_on == [np.float16]  # the tables that training attached
     assert yaml.safe_load((run / "config.yml").read_text())["spec"]["features"] == "table-fp16"
     env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val", detector="gt")
     agent = ModelAgent(run / "best_model.zip", env=env)
@@ -460,8 +466,7 @@ def test_a_model_refuses_a_dataset_with_another_graph(
     resume = ["--dataset", str(other), "-f", str(small_run.parent.parent), "--resume"]
     resume += [*UNTRAINED, "--detector", "gt", "--no-progress", "-n", "96"]
     # --resume compares the dataset's identity first: the edited copy is another dataset.
-    refused = f"^error: (the model was trained on a dataset with {what}|--resume: .* was trained "
-    with pytest.raises(SystemExit, match=refused + "on another dataset)"):
+    with pytest.raises(SystemExit, match="^error: --resume: .* was trained on another dataset"):
         train_main(resume)
     assert not list(small_run.glob("checkpoints/model_96_steps.zip"))  # nothing trained
 

@@ -316,10 +316,14 @@ def test_show_cli_reports_missing_graph(tmp_path: Path, capsys) -> None:
         ("{not json", "is not valid JSON"),
         ("[1, 2]", "not an OMG graph: a JSON list"),
         ('{"tools": ["A"]}', "not an OMG graph: no manipulations, targets"),
-        ('{"format": "other"' + ', "x": 1}', "not an OMG graph: no"),
+        ({"format": "other"}, "not an OMG graph: format is 'other'"),
+        ({"version": 99}, "graph format version 99 is newer than this code"),
     ],
 )
-def test_show_cli_reports_malformed_graph(tmp_path: Path, capsys, text: str, message: str):
+def test_show_cli_reports_malformed_graph(tmp_path: Path, capsys, text, message: str):
+    # A dict: a whole graph with that change, so that only the format or version is wrong.
+    if isinstance(text, dict):
+        text = json.dumps({**random_graph().to_dict(), **text})
     (tmp_path / "g.json").write_text(text)
     assert show_main(["--graph", str(tmp_path / "g.json"), "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err

@@ -174,6 +174,11 @@ def test_a_different_or_broken_scene_is_replaced(tmp_path: Path) -> None:
     assert store.scene_complete(tmp_path, "FloorPlan1_0")
     assert json.loads((final / "scene.json").read_text()) == {"scene": "FloorPlan1_0"}
     assert [p.name for p in (tmp_path / "scenes").iterdir()] == ["FloorPlan1_0"]
+    # A complete scene of other content (another build's) is replaced too, not kept.
+    store.write_scene(tmp_path, "FloorPlan1_0", {"scene": "FloorPlan1_0", "v": 2})
+    assert store.scene_complete(tmp_path, "FloorPlan1_0")
+    assert json.loads((final / "scene.json").read_text())["v"] == 2
+    assert [p.name for p in (tmp_path / "scenes").iterdir()] == ["FloorPlan1_0"]
 
 
 # ------------------------------------------------- 12: temporaries of killed builds, lock files

@@ -39,8 +39,11 @@ def test_stats_match_the_episode_files_and_the_forward_agent(tiny_dataset):
         res = evaluate("forward", split, tiny_dataset)
         by_id = {r["episode_id"]: r["success"] for r in res["records"]}
         ours = [o for r in mine for o in r.forward_episodes]
-        assert sorted(ours) == sorted(by_id.values())
         assert np.mean(ours) == pytest.approx(res["summary"]["all"]["sr"])
+        for r in mine:  # episode by episode: a row's outcomes follow its episodes' file order
+            ids = [e["episode_id"] for e in eps if (e["scene"], e["manipulation"]) ==
+                   (r.scene, r.manipulation)]  # fmt: skip
+            assert r.forward_episodes == [by_id[i] for i in ids], (r.scene, r.manipulation)
     for r in rows:
         assert 1 <= r.target_sets <= r.affordances == len(r.shares)
         assert all(0 < s < 1 for s in r.shares) and 0 <= r.forward_all <= 1
@@ -77,3 +80,4 @@ def test_bad_input_is_one_line(flags, message, tiny_dataset, tmp_path):
     with pytest.raises(SystemExit) as e:
         main(argv)
     assert str(e.value).startswith("error: ") and message in str(e.value)
+    assert "\n" not in str(e.value)

@@ -151,7 +151,8 @@ def test_resume_after_kill(tiny_dataset, tmp_path):
     assert A2C.load(run / "final_model.zip").num_timesteps >= 1200
     evals = np.load(run / "evaluations.npz")
     assert evals["timesteps"][-1] >= 1200 and len(evals["timesteps"]) >= 2
-    assert (np.diff(evals["timesteps"]) > 0).all()  # the killed stretch's evaluations dropped
+    # In order (test_claims_train checks that the killed stretch's later evaluations are dropped).
+    assert (np.diff(evals["timesteps"]) > 0).all()
     assert len(list((run / "tb").rglob("events.out.tfevents.*"))) >= 2
     assert len(list((run / "tb").iterdir())) == 1  # one TensorBoard curve
 
@@ -247,23 +248,24 @@ def test_policy_kwargs_strings_parse_to_what_eval_gives(text):
 
 
 @pytest.mark.parametrize(
-    "text",
+    "text, message",
     [
-        "__import__('os').system('true')",
-        "dict(a=open('x'))",
-        "th.load('model.pt')",
-        "nn.Module",
-        "[1, 2]",
-        "dict(**{'a': 1})",
-        "dict(a=",
+        ("__import__('os').system('true')", "is not allowed"),
+        ("dict(a=open('x'))", "\"open('x')\" is not allowed"),
+        ("th.load('model.pt')", "is not allowed"),
+        ("nn.Module", "'nn.Module' is not allowed"),
+        ("[1, 2]", "must be a dict, got list"),
+        ("dict(**{'a': 1})", "is not allowed"),
+        ("dict(a=", "is not valid Python syntax"),
     ],
 )
-def test_policy_kwargs_refuses_code(text):
+def test_policy_kwargs_refuses_code(text, message):
     from affnav_sb3.models import UsageError
     from affnav_sb3.policy_kwargs import parse_policy_kwargs
 
-    with pytest.raises(UsageError, match="policy_kwargs"):
+    with pytest.raises(UsageError) as e:
         parse_policy_kwargs(text)
+    assert str(e.value).startswith("policy_kwargs") and message in str(e.value), str(e.value)
 
 
 def test_bad_yaml_and_missing_dataset(tiny_dataset, tmp_path):

@@ -104,6 +104,9 @@ def test_variant_places_10_to_30_objects_on_compatible_receptacles():
         assert 10 <= len(small) <= 30
         for o in small:
             assert s.objects[o.parent].kind.can_contain(o.type)
+            # ... and by hand, not only the catalogue the placer itself reads: small objects
+            # stand on furniture or in boxes, never on the floor, walls or each other.
+            assert s.objects[o.parent].fixed or s.objects[o.parent].type == "Box", o.type
             family = {o.id, *s.ancestors(o.id), *s.children(o.id)}
             others = [q.body for q in small if q.id not in family]
             assert not any(
@@ -118,6 +121,14 @@ def test_render_shapes_and_segmentation():
     assert f.instance.shape == (96, 96) and f.depth.shape == (96, 96)
     assert f.instance.max() < len(s.objects)
     assert (f.depth > 0).all() and (f.depth < 13).all()
+    # The pixels name objects, several of them, each in front of the camera (facing +x from
+    # x = 2 here): no object wholly behind it is drawn.
+    seen = s.render(AgentState(2.0, 2.0, 90, 0), 96).instance
+    ids = {int(i) for i in np.unique(seen) if i >= 0}
+    assert len(ids) >= 3
+    for i in ids:
+        (_, _, _), (x1, _, _) = pb.getAABB(s.objects[i].body, physicsClientId=s.client)
+        assert x1 > 2.0 - 0.05, (s.objects[i].type, x1)
 
 
 @pytest.fixture(scope="module")
@@ -159,6 +170,20 @@ def test_move_ahead_into_obstacle_stays_and_bfs_is_shortest(grid_scene):
     _, g = grid_scene
     blocked = [(s, a) for s in range(g.n_states) for a in [0] if g.transitions[s, 0] == s]
     assert blocked  # walls exist
+    # MoveAhead goes one grid step the way the agent faces (yaw 0 along +z, 90 along +x, as in
+    # AI2-THOR), keeping rotation and horizon, or stays where no position is there.
+    from affnav_sb3.world.grid import GRID_STEP
+
+    where = {
+        (round(x / GRID_STEP), round(z / GRID_STEP)): k for k, (x, z) in enumerate(g.positions)
+    }
+    for s in range(g.n_states):
+        pos, rot, hor = g.decode(s)
+        x, z = g.positions[pos]
+        ahead = (round(x / GRID_STEP + np.sin(np.radians(rot))),
+                 round(z / GRID_STEP + np.cos(np.radians(rot))))  # fmt: skip
+        want = g.state_id(where[ahead], rot, hor) if ahead in where else s
+        assert g.transitions[s, 0] == want, (s, g.decode(s))
     # BFS distances agree with a plain Python BFS from one goal position.
     goal = {g.n_positions // 2}
     d = g.distances_to(goal)
