@@ -456,11 +456,13 @@ def make_spec(
         raise UsageError(f"unknown --algo {algo!r}; valid: {', '.join(ALGOS)}")
     path = conf_file or config_file(algo)
     hp = load_hyperparams(algo, env, conf_file)
-    errors = _zoo_key_errors(hp, f" (in {path}; fix that value)")
-    errors += hyperparam_errors(algo, hp, f" (in {path}; fix that value)")
     params = dict(params or {})
-    errors += _zoo_key_errors(params, " (in -params)")
-    errors += hyperparam_errors(algo, params, " (in -params)")
+    errors = []
+    for given, where in ((hp, f" (in {path}; fix that value)"), (params, " (in -params)")):
+        errors += _zoo_key_errors(given, where)
+        errors += hyperparam_errors(algo, given, where)
+        if "policy_kwargs" in given:  # RunSpec checks them again, without knowing the source
+            errors += [e + where for e in _policy_kwargs_errors(given["policy_kwargs"])]
     if errors:
         raise UsageError("\n".join(errors))
     hp.update(params)
@@ -471,22 +473,16 @@ def make_spec(
         policy = POLICIES["recurrent_ppo"]
     # The env id's own backend (AffordanceNavLive-v0 registers live) unless one is given.
     fields.setdefault("backend", ENV_IDS.get(env, {}).get("backend", "cache"))
-    try:
-        return RunSpec(
-            algo=algo,
-            env=env,
-            policy=policy,
-            policy_kwargs=hp.pop("policy_kwargs", "{}"),
-            hyperparams=hp,
-            n_envs=from_yaml_envs if n_envs is None else n_envs,
-            n_timesteps=int(float(from_yaml_steps)) if n_timesteps is None else n_timesteps,
-            **fields,
-        )
-    except UsageError as e:
-        # RunSpec checks policy_kwargs; only here is it known which file or flag gave them.
-        where = " (in -params)" if "policy_kwargs" in params else f" (in {path}; fix that value)"
-        lines = [x + where if x.startswith("policy_kwargs") else x for x in str(e).splitlines()]
-        raise UsageError("\n".join(lines)) from None
+    return RunSpec(
+        algo=algo,
+        env=env,
+        policy=policy,
+        policy_kwargs=hp.pop("policy_kwargs", "{}"),
+        hyperparams=hp,
+        n_envs=from_yaml_envs if n_envs is None else n_envs,
+        n_timesteps=int(float(from_yaml_steps)) if n_timesteps is None else n_timesteps,
+        **fields,
+    )
 
 
 # ---------------------------------------------------------------------- resume and config.yml

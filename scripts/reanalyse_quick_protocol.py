@@ -22,17 +22,26 @@ from affnav_sb3.metrics import compare
 
 
 def load_runs(runs: Path, episodes: Path) -> dict[str, list[list[dict]]]:
-    """Every run's sampled test records, with scene and floorplan added, by model name."""
+    """Every run's sampled test records, with scene and floorplan added, by model name.
+
+    :raises ValueError: for a run that is not a version-1 run of all the file's episodes.
+    """
     where = {i: (s, f) for i, s, f in json.loads(episodes.read_text())["episodes"]}
     out: dict[str, list[list[dict]]] = collections.defaultdict(list)
     for path in sorted(runs.glob("*_s[0-9]*.json")):
-        run = json.loads(path.read_text())
+        records = json.loads(path.read_text())["test_sampled"]
+        if any("scene" in r for r in records):  # a newer test file's run: its ids are others
+            raise ValueError(f"{path}: its records name their scenes; not a version-1 run")
+        ids = sorted(r["episode_id"] for r in records)
+        if ids != sorted(where):
+            raise ValueError(
+                f"{path} has {len(records)} test records, not the {len(where)} episodes of "
+                f"{episodes}"
+            )
         records = [
             {**r, "scene": where[r["episode_id"]][0], "floorplan": where[r["episode_id"]][1]}
-            for r in run["test_sampled"]
+            for r in records
         ]
-        if len(records) != len(where):
-            raise SystemExit(f"error: {path} has {len(records)} test records, not {len(where)}")
         out[path.stem.rsplit("_s", 1)[0]].append(records)
     return out
 
@@ -52,7 +61,10 @@ def main(argv: list[str] | None = None) -> None:
     for flag, path in (("--runs", args.runs), ("--episodes", args.episodes)):
         if not path.exists():
             ap.error(f"{flag} {path} does not exist")
-    runs = load_runs(args.runs, args.episodes)
+    try:
+        runs = load_runs(args.runs, args.episodes)
+    except ValueError as e:
+        ap.error(str(e))
     if "BASELINE" not in runs:
         ap.error(f"no BASELINE runs in {args.runs}: every model is tested against them")
     lines = []

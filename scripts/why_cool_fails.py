@@ -55,7 +55,9 @@ def train_scene_records(
     records = []
     for m in manipulations:
         affs = [a for a in offered if kinds.get(a) == m]
-        for _ in range(n if affs else 0):  # a manipulation the training scenes do not offer
+        if not affs:  # a manipulation the training scenes do not offer
+            continue
+        for _ in range(n):
             obs, _ = env.reset(
                 seed=seed * 100_000 + len(records),
                 options={"affordance": affs[int(rng.integers(len(affs)))]},
@@ -79,25 +81,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=Path, required=True, help="the experiments' --out folder")
     ap.add_argument("--dataset", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--models", nargs="+", default=["Ours(ALL)", "BASELINE"])
+    trained = [m for m in ALL_MODELS if extractor_of(m)]
+    ap.add_argument("--models", nargs="+", default=["Ours(ALL)", "BASELINE"], choices=trained)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--train-episodes", type=int, default=60, help="per manipulation (>= 1)")
-    ap.add_argument("--manipulations", nargs="+", default=["Cool", "Heat", "Put"])
+    ap.add_argument(
+        "--manipulations", nargs="+", default=["Cool", "Heat", "Put"], choices=MANIPULATIONS
+    )
     args = ap.parse_args(argv)
     # Everything is checked before the first evaluation, which takes minutes.
-    for m in args.manipulations:
-        if m not in MANIPULATIONS:
-            ap.error(f"unknown manipulation {m!r}; valid: {', '.join(MANIPULATIONS)}")
     if args.train_episodes < 1:
         ap.error(f"--train-episodes must be >= 1, got {args.train_episodes}")
-    if not (args.dataset.expanduser() / "manifest.json").is_file():
-        ap.error(f"no dataset at {args.dataset} (manifest.json missing)")
     args.dataset = args.dataset.expanduser()
-    trained = [m for m in ALL_MODELS if extractor_of(m)]
+    if not (args.dataset / "manifest.json").is_file():
+        ap.error(f"no dataset at {args.dataset} (manifest.json missing)")
     runs = {}
     for model in args.models:
-        if model not in trained:
-            ap.error(f"unknown model {model!r}; valid: {', '.join(trained)}")
         name = run_name(model, args.seed, "learned" if model in DETECTION_READERS else "gt")
         path = args.runs / "runs" / f"{name}.json"
         zip_path = run_folder_of(args.runs, model, args.seed) / "best_model.zip"

@@ -489,13 +489,13 @@ def test_object_prior_is_symmetric_deterministic_and_non_trivial(prior_scenes) -
     assert np.array_equal(prior, prior.T) and not prior.diagonal().any()
     assert set(np.unique(prior)) <= {0.0, 1.0}
     assert np.array_equal(prior, object_prior(root, types, list(reversed(scenes))))
-    seen = covisibility_counts(root, types, scenes).diagonal() > 0
+    co = covisibility_counts(root, types, scenes)
+    seen = co.diagonal() > 0
     assert prior[seen].sum(1).min() >= 1  # every type seen in these scenes is linked
     assert not prior[~seen].any()  # a type never seen has no edge
     assert 0 < prior.sum() / 2 < seen.sum() * (seen.sum() - 1) / 2  # edges: not none, not all
     # The rule, written out (module docstring): at least 3 co-visible views, and at least 40%
     # of the views of the rarer of the two types.
-    co = covisibility_counts(root, types, scenes)
     views = np.diag(co)
     rule = (co >= 3) & (co >= 0.4 * np.minimum(views[:, None], views[None, :]))
     np.fill_diagonal(rule, False)

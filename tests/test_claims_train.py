@@ -168,10 +168,11 @@ def test_config_records_the_git_commit(base_run) -> None:
     package = Path(affnav_sb3.__file__).resolve().parent
     git = subprocess.run(["git", "rev-parse", "HEAD"], cwd=package, capture_output=True, text=True)
     want = git.stdout.strip() if git.returncode == 0 else None
-    if want is None:
-        pytest.skip("the package is not in a git checkout")
     cfg = yaml.safe_load((base_run / "config.yml").read_text())
-    assert re.fullmatch(r"[0-9a-f]{40}", cfg["git_commit"]) and cfg["git_commit"] == want
+    if want is None:  # not a git checkout (an installed wheel): recorded as unknown
+        assert cfg["git_commit"] is None
+    else:
+        assert re.fullmatch(r"[0-9a-f]{40}", cfg["git_commit"]) and cfg["git_commit"] == want
 
 
 def test_env_steps_per_second_is_logged(base_run) -> None:

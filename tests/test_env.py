@@ -201,11 +201,13 @@ def test_detector_noise_and_extra_keys(tiny_dataset):
             **kwargs,
         )
 
-    gt = make(detector="gt")
+    gt, dropped = make(detector="gt"), make(detector="noisy", detector_noise={"miss_rate": 1.0})
     # A start whose view shows a tool, so that dropping every detection is visible.
     seed = next(k for k in range(100) if gt.reset(seed=k)[0]["detections"][:, 0].any())
     truth, _ = gt.reset(seed=seed)
-    noisy, _ = make(detector="noisy", detector_noise={"miss_rate": 1.0}).reset(seed=seed)
+    noisy, _ = dropped.reset(seed=seed)
+    gt.close()
+    dropped.close()
     assert not noisy["detections"].any()
     assert np.array_equal(noisy["rgb"], truth["rgb"])  # the same view, its detections dropped
     assert truth["depth"].shape == (64, 64) and (truth["depth"] > 0).any()

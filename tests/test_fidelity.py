@@ -185,6 +185,7 @@ def test_gradient_clipping_is_recorded_and_bounds_the_update(tiny_dataset, tmp_p
     model.max_grad_norm = 100.0  # SAVN's: the next update is left as it is
     model.learn(model.n_steps * model.n_envs)
     assert 0.01 < _grad_norm(model) < 100.0
+    env.close()
 
 
 # ------------------------------------------------------------------------- refusals, as a table

@@ -3,6 +3,7 @@ training flags that choose them (each flag is shown to change what it says)."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import subprocess
@@ -149,9 +150,12 @@ def test_features_table_fp16_is_what_the_model_trains_and_evaluates_on(
     from affnav_sb3.evaluate import ModelAgent
 
     trained_on, real = [], train_mod.attach
-    monkeypatch.setattr(
-        train_mod, "attach", lambda *a, **k: trained_on.append(a[5]) or real(*a, **k)
-    )
+
+    def attach(*a, **k):
+        trained_on.append(inspect.signature(real).bind(*a, **k).arguments["dtype"])
+        return real(*a, **k)
+
+    monkeypatch.setattr(train_mod, "attach", attach)
     run = _train(tiny_dataset, tmp_path, *UNTRAINED, "--detector", "gt", "--features", "table-fp16")
     assert trained_on == [np.float16]  # the tables that training attached
     assert yaml.safe_load((run / "config.yml").read_text())["spec"]["features"] == "table-fp16"

@@ -28,14 +28,14 @@ def test_it_reproduces_the_committed_clustered_tests(tmp_path):
     assert out.read_text() == (ROOT / "results/experiments/clustered_tests.txt").read_text()
 
 
-def _runs(folder: Path, names: dict[str, int]) -> Path:
-    """Run files with the first ``n`` test records of the committed BASELINE_s0."""
+def _runs(folder: Path, names: dict[str, int], **extra) -> Path:
+    """Run files with the first ``n`` test records of the committed BASELINE_s0 (with
+    ``extra`` fields on each)."""
     records = json.loads((ROOT / "results/experiments/runs/BASELINE_s0.json").read_text())
     folder.mkdir()
     for name, n in names.items():
-        (folder / f"{name}.json").write_text(
-            json.dumps({"test_sampled": records["test_sampled"][:n]})
-        )
+        recs = [{**r, **extra} for r in records["test_sampled"][:n]]
+        (folder / f"{name}.json").write_text(json.dumps({"test_sampled": recs}))
     return folder
 
 
@@ -44,13 +44,13 @@ def _runs(folder: Path, names: dict[str, int]) -> Path:
     [
         (lambda p: p / "nowhere", "--runs {p}/nowhere does not exist"),
         (lambda p: _runs(p / "r", {"INTEXP_s0": 1000}), "no BASELINE runs in {p}/r"),
-        (lambda p: _runs(p / "r", {"BASELINE_s0": 10}), "has 10 test records, not 1000"),
+        (lambda p: _runs(p / "r", {"BASELINE_s0": 10}), "has 10 test records, not the 1000"),
+        (lambda p: _runs(p / "r", {"BASELINE_s0": 1000}, scene="X"), "not a version-1 run"),
     ],
 )
 def test_bad_input_is_one_line(make, message, tmp_path, capsys):
     runs = make(tmp_path)
-    with pytest.raises(SystemExit) as e:
+    with pytest.raises(SystemExit):
         reanalyse.main(["--runs", str(runs), "--episodes", str(EPISODES)])
-    said = e.value.code if isinstance(e.value.code, str) else capsys.readouterr().err
-    line = next(x for x in said.splitlines() if "error: " in x)  # argparse prints usage first
-    assert message.format(p=tmp_path) in line
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # argparse prints usage first
+    assert "error: " in last and message.format(p=tmp_path) in last

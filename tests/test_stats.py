@@ -31,19 +31,17 @@ def test_stats_match_the_episode_files_and_the_forward_agent(tiny_dataset):
         eps = [json.loads(line) for line in (tiny_dataset / f"episodes/{split}.jsonl").open()]
         mine = [r for r in rows if r.split == split]
         assert sum(r.episodes for r in mine) == len(eps)
-        for r in mine:
-            ls = [e["shortest_path_length"] for e in eps if (e["scene"], e["manipulation"]) ==
-                  (r.scene, r.manipulation)]  # fmt: skip
-            assert r.episodes == len(ls) and (not ls or r.mean_l == pytest.approx(np.mean(ls)))
-        # forward walked on the grid scores what the forward agent scores in the env.
+        # forward walked on the grid scores what the forward agent scores in the env, episode
+        # by episode (a row's outcomes follow its episodes' file order).
         res = evaluate("forward", split, tiny_dataset)
         by_id = {r["episode_id"]: r["success"] for r in res["records"]}
+        for r in mine:
+            own = [e for e in eps if (e["scene"], e["manipulation"]) == (r.scene, r.manipulation)]
+            ls = [e["shortest_path_length"] for e in own]
+            assert r.episodes == len(ls) and (not ls or r.mean_l == pytest.approx(np.mean(ls)))
+            assert r.forward_episodes == [by_id[e["episode_id"]] for e in own]
         ours = [o for r in mine for o in r.forward_episodes]
         assert np.mean(ours) == pytest.approx(res["summary"]["all"]["sr"])
-        for r in mine:  # episode by episode: a row's outcomes follow its episodes' file order
-            ids = [e["episode_id"] for e in eps if (e["scene"], e["manipulation"]) ==
-                   (r.scene, r.manipulation)]  # fmt: skip
-            assert r.forward_episodes == [by_id[i] for i in ids], (r.scene, r.manipulation)
     for r in rows:
         assert 1 <= r.target_sets <= r.affordances == len(r.shares)
         assert all(0 < s < 1 for s in r.shares) and 0 <= r.forward_all <= 1

@@ -146,8 +146,11 @@ def test_nearest_targets_is_the_set_at_the_shortest_distance(tiny_dataset):
                 # never among the nearest.
                 reach = [dist[grid.states_at([t])] for t in targets]
                 per_target = [int(d[d >= 0].min()) if (d >= 0).any() else None for d in reach]
-                best = min(d for d in per_target if d is not None)
-                expected = [t for t, d in zip(targets, per_target, strict=True) if d == best]
+                reached = [d for d in per_target if d is not None]
+                best = min(reached) if reached else None  # none reachable: E* is empty
+                expected = [
+                    t for t, d in zip(targets, per_target, strict=True) if reached and d == best
+                ]
                 assert nearest_targets(grid, start, targets) == expected
                 checked += 1
     assert checked > 100

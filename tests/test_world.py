@@ -14,7 +14,7 @@ from affnav_sb3.world import interactions as act
 from affnav_sb3.world.build import build_scene
 from affnav_sb3.world.catalog import get_type, pickupable_type_names, tool_type_names, type_names
 from affnav_sb3.world.floorplans import floorplan_names, make_floorplan
-from affnav_sb3.world.grid import NavGrid
+from affnav_sb3.world.grid import GRID_STEP, NavGrid
 from affnav_sb3.world.scene import _PARKED_Z, AgentState, Scene
 
 
@@ -172,8 +172,6 @@ def test_move_ahead_into_obstacle_stays_and_bfs_is_shortest(grid_scene):
     assert blocked  # walls exist
     # MoveAhead goes one grid step the way the agent faces (yaw 0 along +z, 90 along +x, as in
     # AI2-THOR), keeping rotation and horizon, or stays where no position is there.
-    from affnav_sb3.world.grid import GRID_STEP
-
     where = {
         (round(x / GRID_STEP), round(z / GRID_STEP)): k for k, (x, z) in enumerate(g.positions)
     }
