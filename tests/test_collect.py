@@ -255,3 +255,16 @@ def test_frames_renders_the_sizes_asked_for(flags, rendered, tiny_dataset, tmp_p
     collect_mod.main(["--preset", "tiny", "--out", str(copy), "--resume", "--no-detector", *flags])
     assert calls == rendered
     assert sorted(p.name for p in (copy / "frames").iterdir()) == before
+
+
+def test_frames_passes_every_size_on(tiny_dataset, tmp_path, monkeypatch):
+    # Only what reaches render_frames is checked here: a new size takes minutes to render, and
+    # render_frames itself is what the fixture's 64-px cache is built with.
+    import affnav_sb3.collect as collect_mod
+
+    copy = _dataset_copy(tiny_dataset, tmp_path / "copy")
+    calls = []
+    monkeypatch.setattr(collect_mod, "render_frames", lambda *a: calls.append(a[1:]))
+    argv = ["--preset", "tiny", "--out", str(copy), "--resume", "--no-detector", "--workers", "2"]
+    collect_mod.main([*argv, "--frames", "32", "64"])
+    assert calls == [([32, 64], 2)]

@@ -83,17 +83,41 @@ def test_deterministic_actions_do_not_depend_on_the_seed_or_the_envs(
     assert spread == [greedy, greedy]
 
 
-@pytest.mark.parametrize("n_envs, made", [("1", 1), ("3", 3), (None, 4)])
+@pytest.mark.parametrize("n_envs, stepped", [("1", 1), ("3", 3), ("9", 4), (None, 2)])
 def test_n_envs_is_the_envs_stepped_together(
-    n_envs, made, model, tiny_dataset, tmp_path, made_envs
+    n_envs, stepped, model, tiny_dataset, tmp_path, monkeypatch
 ):
+    import affnav_sb3.evaluate as ev
+
+    monkeypatch.setattr(ev, "EVAL_ENVS", 2)  # the default, set below the 4 episodes
+    seen, real = [], ev.run_fixed_episodes
+
+    def run_fixed_episodes(predict, envs, *a, **k):
+        seen.append(len(envs))
+        return real(predict, envs, *a, **k)
+
+    monkeypatch.setattr(ev, "run_fixed_episodes", run_fixed_episodes)
     flags = [] if n_envs is None else ["--n-envs", n_envs]
     _records(model, tiny_dataset, tmp_path / "out", *flags)  # 4 episodes: at most 4 envs
-    assert len(made_envs) == made
+    assert seen == [stepped]
 
 
-@pytest.mark.parametrize("detector, want", [(None, "gt"), ("noisy", "noisy")])
-def test_detector_overrides_the_models(detector, want, model, tiny_dataset, tmp_path, made_envs):
+@pytest.fixture(scope="module")
+def noisy_model(tiny_dataset, tmp_path_factory) -> str:
+    """A tiny model trained with noisy detections: its own detector is not the fallback (gt)."""
+    from affnav_sb3.train import build_parser, train
+
+    argv = ["--extractor", "rgb", "--dataset", str(tiny_dataset), "--detector", "noisy"]
+    argv += ["--classifier", "none", "--encoder", "none", "-n", "32", "--n-envs", "2"]
+    argv += ["-params", "n_steps:16", "--eval-freq", "-1", "--save-freq", "-1", "--no-progress"]
+    argv += ["--num-threads", "1", "-f", str(tmp_path_factory.mktemp("logs"))]
+    return str(Path(train(build_parser().parse_args(argv))["run"]) / "final_model.zip")
+
+
+@pytest.mark.parametrize("detector, want", [(None, "noisy"), ("gt", "gt")])
+def test_detector_overrides_the_models(
+    detector, want, noisy_model, tiny_dataset, tmp_path, made_envs
+):
     flags = [] if detector is None else ["--detector", detector]
-    _records(model, tiny_dataset, tmp_path / "out", *flags)
+    _records(noisy_model, tiny_dataset, tmp_path / "out", *flags)
     assert made_envs and {k["detector"] for k in made_envs} == {want}

@@ -35,7 +35,8 @@ def test_a_done_elsewhere_records_the_moves_left(env) -> None:
         env.reset(seed=0, options={"episode_id": k})
         if env.grid.decode(env.state)[0] not in env.targets:
             break
-    want = int(env._oracle_dist()[env.state])
+    # From the dataset's episode, not the env's distance table: L counts the final Done.
+    want = env.episode["shortest_path_length"] - 1
     *_, terminated, _, info = env.step(ACTIONS.index("Done"))
     assert terminated and not info["is_success"] and info["stopped_by"] == "done"
     assert info["distance_left"] == want > 0
@@ -46,9 +47,12 @@ def test_the_step_limit_is_recorded_as_such(tiny_dataset) -> None:
         "AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="test", detector="gt", max_steps=3
     )
     e.reset(seed=0)
+    ends = []
     for _ in range(3):
         *_, terminated, truncated, info = e.step(ACTIONS.index("RotateLeft"))  # never ends
-    assert truncated and not terminated and info["stopped_by"] == "timeout"
+        ends.append((terminated, truncated))
+    assert ends == [(False, False), (False, False), (False, True)]  # at the limit, not before
+    assert info["stopped_by"] == "timeout"
     e.close()
 
 
@@ -58,7 +62,7 @@ def _records() -> list[dict]:
         {**base, "success": True, "stopped_by": "done", "distance_left": 0},
         {**base, "success": False, "stopped_by": "done", "distance_left": 4},
         {**base, "success": False, "stopped_by": "done", "distance_left": 2},
-        {**base, "success": False, "stopped_by": "timeout", "distance_left": 7},
+        {**base, "success": False, "stopped_by": "timeout", "distance_left": 1},
     ]
 
 

@@ -7,6 +7,8 @@ the module stays within about two minutes on the 2-core machine.
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 
@@ -278,8 +280,11 @@ def test_the_checkpoint_is_the_same_bytes_from_a_dataset_at_another_path(tiny_da
     moved dataset, another machine), the landscape checkpoint must be the same file."""
     from affnav_sb3.perception.train_landscape import main
 
+    # A real copy (hard links: no bytes copied), not a symlink, which resolves to one path.
     alias = tmp_path / "elsewhere"
-    alias.symlink_to(tiny_dataset, target_is_directory=True)
+    shutil.copytree(
+        tiny_dataset, alias, copy_function=os.link, ignore=shutil.ignore_patterns("*.lock")
+    )
     small = ["--frames", "8", "--val-frames", "4", "--epochs", "1", "--batch-size", "4", "--quiet"]
     for root, name in ((tiny_dataset, "a.pt"), (alias, "b.pt")):
         main(["--dataset", str(root), "--out", str(tmp_path / name), *small])

@@ -58,6 +58,9 @@ def test_cells_count_failed_stops_at_each_manipulations_places():
     assert row["at"] == {"Heat": 0.5, "Cool": 0.0, "Wash": 0.0, "Put": 0.25, "Store": 0.0}
     assert row["chance"] == {"Heat": 0.2, "Cool": 0.1, "Wash": 0.0, "Put": 0.4, "Store": 0.0}
     assert stop_confusion.confusion(records, data)["Heat"]["at"]["Heat"] is None  # no episodes
+    # One stop where places overlap counts under every manipulation whose place it is.
+    heat = stop_confusion.confusion([_rec("Heat", 2)], data)["Heat"]["at"]
+    assert heat == {"Heat": 0.0, "Cool": 1.0, "Wash": 0.0, "Put": 1.0, "Store": 0.0}
 
 
 def test_the_script_reads_every_seed_of_a_model(tiny_dataset, tmp_path, capsys):

@@ -125,16 +125,22 @@ def outside_env(tmp_path, tiny_dataset):
     return cwd, env
 
 
-def _tracked_package_files() -> set[str] | None:
+def _package_files() -> set[str]:
+    """The package's files that must ship: those git tracks, or, where git cannot say (not a
+    checkout, or a repository git refuses to read), every file of the source tree but bytecode."""
     try:
         out = subprocess.run(
             ["git", "ls-files", "affnav_sb3"], cwd=REPO, capture_output=True, text=True, timeout=60
         )
+        if out.returncode == 0 and out.stdout.strip():
+            return {f for f in out.stdout.split() if (REPO / f).is_file()}
     except (OSError, subprocess.TimeoutExpired):
-        return None
-    if out.returncode != 0 or not out.stdout.strip():
-        return None
-    return {f for f in out.stdout.split() if (REPO / f).is_file()}
+        pass
+    return {
+        str(f.relative_to(REPO))
+        for f in (REPO / "affnav_sb3").rglob("*")
+        if f.is_file() and "__pycache__" not in f.parts and f.suffix != ".pyc"
+    }
 
 
 def test_wheel_train_zoo_evaluate_outside_checkout(wheel_venv, outside_env, tiny_dataset):
@@ -143,10 +149,8 @@ def test_wheel_train_zoo_evaluate_outside_checkout(wheel_venv, outside_env, tiny
     pkg = site_packages / "affnav_sb3"
 
     # Every file the repository tracks in the package ships in the wheel (package-data).
-    tracked = _tracked_package_files()
-    if tracked is not None:
-        missing = sorted(f for f in tracked if not (site_packages / f).is_file())
-        assert not missing, f"{wheel.name} lacks {missing}; add them to package-data"
+    missing = sorted(f for f in _package_files() if not (site_packages / f).is_file())
+    assert not missing, f"{wheel.name} lacks {missing}; add them to package-data"
 
     # The subprocesses import the wheel's copy, not this checkout's (editable or on sys.path).
     probe = (
