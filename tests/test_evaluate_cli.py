@@ -32,16 +32,21 @@ def test_bad_input_is_one_line(flags, message, tmp_path) -> None:
 
 
 # ------------------------------------------------------------------- each option's effect
+def _tiny_model(dataset: Path, logs: Path, detector: str, steps: int) -> str:
+    """A tiny BASELINE trained on ``detector``'s detections for ``steps`` env steps."""
+    from affnav_sb3.train import build_parser, train
+
+    argv = ["--extractor", "rgb", "--dataset", str(dataset), "--detector", detector]
+    argv += ["--classifier", "none", "--encoder", "none", "-n", str(steps), "--n-envs", "2"]
+    argv += ["-params", "n_steps:16", "--eval-freq", "-1", "--save-freq", "-1", "--no-progress"]
+    argv += ["--num-threads", "1", "-f", str(logs)]
+    return str(Path(train(build_parser().parse_args(argv))["run"]) / "final_model.zip")
+
+
 @pytest.fixture(scope="module")
 def model(tiny_dataset, tmp_path_factory) -> str:
     """A tiny trained model (a few updates: its sampled and greedy actions differ)."""
-    from affnav_sb3.train import build_parser, train
-
-    argv = ["--extractor", "rgb", "--dataset", str(tiny_dataset), "--detector", "gt"]
-    argv += ["--classifier", "none", "--encoder", "none", "-n", "64", "--n-envs", "2"]
-    argv += ["-params", "n_steps:16", "--eval-freq", "-1", "--save-freq", "-1", "--no-progress"]
-    argv += ["--num-threads", "1", "-f", str(tmp_path_factory.mktemp("logs"))]
-    return str(Path(train(build_parser().parse_args(argv))["run"]) / "final_model.zip")
+    return _tiny_model(tiny_dataset, tmp_path_factory.mktemp("logs"), "gt", 64)
 
 
 @pytest.fixture
@@ -105,13 +110,7 @@ def test_n_envs_is_the_envs_stepped_together(
 @pytest.fixture(scope="module")
 def noisy_model(tiny_dataset, tmp_path_factory) -> str:
     """A tiny model trained with noisy detections: its own detector is not the fallback (gt)."""
-    from affnav_sb3.train import build_parser, train
-
-    argv = ["--extractor", "rgb", "--dataset", str(tiny_dataset), "--detector", "noisy"]
-    argv += ["--classifier", "none", "--encoder", "none", "-n", "32", "--n-envs", "2"]
-    argv += ["-params", "n_steps:16", "--eval-freq", "-1", "--save-freq", "-1", "--no-progress"]
-    argv += ["--num-threads", "1", "-f", str(tmp_path_factory.mktemp("logs"))]
-    return str(Path(train(build_parser().parse_args(argv))["run"]) / "final_model.zip")
+    return _tiny_model(tiny_dataset, tmp_path_factory.mktemp("logs"), "noisy", 32)
 
 
 @pytest.mark.parametrize("detector, want", [(None, "noisy"), ("gt", "gt")])
