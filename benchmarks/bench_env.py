@@ -20,7 +20,10 @@ It prints, each against its target with PASS/FAIL where there is one:
     ``vec_env.step``; steps/s counts single-env steps, and which one is faster.
 (d) the batched :class:`~affnav_sb3.envs.vector.AffordanceNavVecEnv` against ``DummyVecEnv``
     at each of ``--vector-envs`` (12 32 64), in interleaved rounds: microseconds per env step.
-    Target <= 5 us per env step at 64 envs. ``--only-vector`` runs (d) alone.
+    Target <= 5 us per env step at 64 envs. ``--only-vector`` runs (d) alone. Also the vector
+    env's two observation routes, every frame gathered into one RAM array or read per env from
+    the memory-mapped scene caches (``max_gather_bytes``), with the anonymous RAM each one's
+    construction took.
 
 Actions are uniform over the 6 actions (Done included, so episodes last ~6 steps and resets
 are frequent); the time spent in ``reset`` is printed separately for (a) and (b). Seeded by
@@ -212,9 +215,22 @@ def main() -> None:
     print(f"load average at end {os.getloadavg()[0]:.2f}")
 
 
+def rss_anon_gb() -> float | None:
+    """This process's anonymous resident memory (Linux ``/proc``; None elsewhere)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("RssAnon:"):
+                return int(line.split()[1]) / 1e6
+    except OSError:
+        pass
+    return None
+
+
 def bench_vector(dataset: str, sizes: list[int], steps: int, seed: int, detector: str) -> None:
-    """(d): the batched vector env against DummyVecEnv, 3 interleaved rounds per size."""
-    from affnav_sb3.envs.vector import make_train_env
+    """(d): the batched vector env against DummyVecEnv, 3 interleaved rounds per size; and the
+    vector env's two observation routes (every frame gathered into one RAM array, or read per
+    env from the memory-mapped scene caches), with the RAM each route's construction took."""
+    from affnav_sb3.envs.vector import AffordanceNavVecEnv, make_train_env
 
     print(f"(d) AffordanceNavVecEnv against DummyVecEnv, {detector} detections, random actions")
     kwargs = {"dataset": dataset, "split": "train", "detector": detector}
@@ -227,8 +243,14 @@ def bench_vector(dataset: str, sizes: list[int], steps: int, seed: int, detector
                 env_kwargs={"dataset": dataset, "detector": detector},
                 vec_env_cls=DummyVecEnv,
             ),
-            "AffordanceNavVecEnv": make_train_env(CACHE_ID, n, seed, kwargs, vec_env="vector"),
         }
+        envs["AffordanceNavVecEnv"] = make_train_env(CACHE_ID, n, seed, kwargs, vec_env="vector")
+        ram = {}
+        for name, limit in (("gathered", 1 << 40), ("per-scene", 0)):
+            before = rss_anon_gb()
+            envs[name] = AffordanceNavVecEnv(n, kwargs, max_gather_bytes=limit)
+            after = rss_anon_gb()
+            ram[name] = None if before is None else after - before
         warm_cache(envs["AffordanceNavVecEnv"].envs[0])
         rates: dict[str, list[float]] = {k: [] for k in envs}
         for _ in range(3):
@@ -244,6 +266,14 @@ def bench_vector(dataset: str, sizes: list[int], steps: int, seed: int, detector
             f"({1e6 / med['DummyVecEnv']:.1f} us/step); AffordanceNavVecEnv "
             f"{med['AffordanceNavVecEnv']:,.0f} steps/s ({us:.1f} us/step; "
             f"{med['AffordanceNavVecEnv'] / med['DummyVecEnv']:.2f}x)" + (target if n == 64 else "")
+        )
+        gb = {k: "?" if v is None else f"{v:.2f} GB" for k, v in ram.items()}
+        default = "gathered" if envs["AffordanceNavVecEnv"].gathered else "per-scene"
+        print(
+            f"  {n} envs, observation routes (the default is {default} here): "
+            f"gathered {med['gathered']:,.0f} steps/s (+{gb['gathered']} anonymous RAM), "
+            f"per-scene {med['per-scene']:,.0f} steps/s (+{gb['per-scene']}; "
+            f"{med['per-scene'] / med['gathered']:.2f}x)"
         )
         for e in envs.values():
             e.close()

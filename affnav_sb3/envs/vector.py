@@ -41,10 +41,16 @@ VEC_ENVS = ("auto", "vector", "dummy", "subproc")
 class AffordanceNavVecEnv(DummyVecEnv):
     """N :class:`AffordanceNavEnv` episodes stepped together (see the module docstring).
 
-    The frames and detection rows of the split's scenes are gathered into one array each at
-    construction, so that a batch of observations is one fancy index (about 12 kB of RAM per
-    state at 64 px: ~1 GB for ``small``'s train split). Above ``max_gather_bytes`` the rows are
-    read per env from the per-scene caches instead (slower, no copy).
+    Up to ``max_gather_bytes``, the frames and detection rows of the split's scenes are gathered
+    into one array each at construction, so that a batch of observations is one fancy index
+    (about 12 kB of RAM per state at 64 px). Above it they are read per env from the per-scene
+    caches, which are memory-mapped: no copy, and processes on one dataset share those pages.
+    On ``bench``'s train split (3.1 GB gathered) the per-scene route stepped 12 envs at 0.88x
+    and 1.05x the gathered one's env-only rate in two runs (``benchmarks/bench_env.py
+    --only-vector``, load 3): at most about 6 us more per env step, under 1% of a training step
+    at the 540-1,560 env-steps/s of the converged runs. So the default gathers only splits of
+    up to 1 GB (``small``'s), and two training runs on ``bench`` leave 6 GB more of RAM to the
+    page cache of their feature tables.
 
     :param n_envs: number of episodes stepped together.
     :param env_kwargs: keyword arguments of every :class:`AffordanceNavEnv` (``backend`` must be
@@ -56,7 +62,7 @@ class AffordanceNavVecEnv(DummyVecEnv):
         self,
         n_envs: int,
         env_kwargs: dict[str, Any] | None = None,
-        max_gather_bytes: int = 8 << 30,
+        max_gather_bytes: int = 1 << 30,
     ):
         kwargs = dict(env_kwargs or {})
         if kwargs.get("backend", "cache") != "cache" or kwargs.get("extra_keys"):
