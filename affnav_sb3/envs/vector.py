@@ -45,12 +45,9 @@ class AffordanceNavVecEnv(DummyVecEnv):
     into one array each at construction, so that a batch of observations is one fancy index
     (about 12 kB of RAM per state at 64 px). Above it they are read per env from the per-scene
     caches, which are memory-mapped: no copy, and processes on one dataset share those pages.
-    On ``bench``'s train split (3.1 GB gathered) the per-scene route stepped 12 envs at 0.88x
-    and 1.05x the gathered one's env-only rate in two runs (``benchmarks/bench_env.py
-    --only-vector``, load 3): at most about 6 us more per env step, under 1% of a training step
-    at the 540-1,560 env-steps/s of the converged runs. So the default gathers only splits of
-    up to 1 GB (``small``'s), and two training runs on ``bench`` leave 6 GB more of RAM to the
-    page cache of their feature tables.
+    The default gathers splits of up to 1 GB (``small``'s): the per-scene route costs a few
+    microseconds per env step and spares 3.1 GB a process on ``bench`` (measured in
+    ``benchmarks/README.md``, "The vector env's frames in RAM or read from the caches").
 
     :param n_envs: number of episodes stepped together.
     :param env_kwargs: keyword arguments of every :class:`AffordanceNavEnv` (``backend`` must be
