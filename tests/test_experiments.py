@@ -444,3 +444,18 @@ def test_paired_runs_script_tests_any_two_models(tmp_path, capsys):
     ):
         with pytest.raises(SystemExit, match=message):
             paired_runs.main(["--runs", str(tmp_path), *bad])
+    # --manipulation Put keeps Put's four episodes (ids 6-9): 4/4 − 2/4 = +50; Heat's two are
+    # won by both, so +0.
+    for manipulation, cell in (("Put", "+50.0"), ("Heat", "+0.0")):
+        paired_runs.main(
+            ["--runs", str(tmp_path), "--pairs", "Ours(ALL)-INTEXP", "--manipulation", manipulation]
+        )
+        row = (
+            f"| Ours(ALL) − INTEXP (1 × 1 seeds, {manipulation} only) | SR, ALL (macro) | {cell} |"
+        )
+        assert row in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        paired_runs.main(
+            ["--runs", str(tmp_path), "--pairs", "Ours(ALL)-INTEXP", "--manipulation", "Slice"]
+        )
+    assert "invalid choice: 'Slice'" in capsys.readouterr().err
