@@ -28,7 +28,13 @@ import numpy as np
 import yaml
 
 from affnav_sb3.atomic import save_figure, write_atomic
-from affnav_sb3.experiments import DETECTION_READERS, median_speed, run_folder_of, run_name
+from affnav_sb3.experiments import (
+    ALL_MODELS,
+    DETECTION_READERS,
+    median_speed,
+    run_folder_of,
+    run_name,
+)
 from affnav_sb3.models import ALGOS
 
 
@@ -175,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--series", nargs="+", required=True, help="[ALGO:]N_ENVS=FOLDER; the first: reference"
     )
-    ap.add_argument("--model", default="Ours(ALL)")
+    ap.add_argument("--model", default="Ours(ALL)", choices=ALL_MODELS, help="whose runs")
     ap.add_argument("--steps", type=int, default=1_000_000, help="cut every curve here")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)

@@ -107,9 +107,13 @@ def test_fixed_episodes_are_seeded() -> None:
     assert a != fixed_episodes(SCENES, AFFORDANCES, 40, seed=2)
 
 
-def test_fixed_episodes_spread_over_floorplans_before_variants() -> None:
-    # Put: 4 scenes over 3 floorplans; with 3 episodes, each floorplan gets one.
-    eps = [e for e in fixed_episodes(SCENES, AFFORDANCES, 9, seed=0) if e["manipulation"] == "Put"]
+@pytest.mark.parametrize("seed", range(8))
+def test_fixed_episodes_spread_over_floorplans_before_variants(seed: int) -> None:
+    # Put: 4 scenes over 3 floorplans; with 3 episodes, each floorplan gets one. Several seeds:
+    # the seeded floorplan order puts FloorPlan2 (two variants) last in some, where a scene
+    # order that ignored floorplans or grouped a floorplan's variants could still pass.
+    eps = fixed_episodes(SCENES, AFFORDANCES, 9, seed=seed)
+    eps = [e for e in eps if e["manipulation"] == "Put"]
     assert len(eps) == 3
     assert sorted(e["floorplan"] for e in eps) == ["FloorPlan1", "FloorPlan2", "FloorPlan3"]
 

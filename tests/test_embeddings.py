@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import gzip
+import sys
 import warnings
 
 import numpy as np
@@ -145,11 +146,9 @@ def test_from_sentence_transformer_with_a_loaded_model() -> None:
     np.testing.assert_allclose(np.linalg.norm(wv.phrases(["Oven", "Pizza"]), axis=1), 1.0)
 
 
-def test_from_sentence_transformer_without_the_package() -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("sentence_transformers") is not None:
-        pytest.skip("sentence-transformers is installed")
+def test_from_sentence_transformer_without_the_package(monkeypatch) -> None:
+    # Hidden even where it is installed: None in sys.modules makes its import fail.
+    monkeypatch.setitem(sys.modules, "sentence_transformers", None)
     with pytest.raises(ImportError, match="pip install sentence-transformers.*from_mapping"):
         WordVectors.from_sentence_transformer(["oven"])
 

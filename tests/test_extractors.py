@@ -317,6 +317,8 @@ def test_frozen_module_survives_ortho_init(graph: OMGraph, space: spaces.Dict) -
     ext = model.policy.features_extractor
     for name, value in reference.classifier.state_dict().items():
         assert th.equal(ext.classifier.state_dict()[name], value), name
+    for name, value in reference.encoder.state_dict().items():  # the other frozen network
+        assert th.equal(ext.encoder.state_dict()[name], value), name
     for a, b in zip(reference.gcn.parameters(), ext.gcn.parameters(), strict=True):
         assert th.equal(a, b)  # bare parameters: ortho_init does not see them
     # ...while ordinary layers were re-initialised (orthogonal, zero bias).
@@ -376,19 +378,28 @@ def test_custom_keys_and_phrase_vectors(graph: OMGraph) -> None:
         goal=contract_space()["affordance"],
         boxes=contract_space()["detections"],
     )
+    table = np.random.default_rng(0).random((5, N_TARGETS, 7)).astype(np.float32)
     ext = OMGExtractor(
         space,
         graph,
         rgb_key="image",
         affordance_key="goal",
         detections_key="boxes",
-        phrase_vectors=np.random.default_rng(0).random((5, N_TARGETS, 7)),
+        phrase_vectors=table,
         **SMALL,
     )
-    obs = batch(contract_space(), 2)
+    obs = batch(contract_space(), 4)
     renamed = {"image": obs["rgb"], "goal": obs["affordance"], "boxes": obs["detections"]}
-    assert ext(renamed).shape == (2, SMALL["hidden_dim"])
+    assert ext(renamed).shape == (4, SMALL["hidden_dim"])
     assert ext.semantic[0].in_features == 7
+    # The semantic branch reads the phrase vector of each sample's (manipulation, target).
+    m_idx = obs["affordance"][:, :5].argmax(1).numpy()
+    g_idx = obs["affordance"][:, 5:].argmax(1).numpy()
+    assert len({*zip(m_idx, g_idx)}) > 1  # the samples ask for different phrases
+    with th.no_grad():
+        semantic = ext.parts(renamed)[1]
+        expected = ext.semantic(th.as_tensor(table[m_idx, g_idx]))
+    th.testing.assert_close(semantic, expected)
 
 
 def test_policy_kwargs_are_plain_data(graph: OMGraph) -> None:

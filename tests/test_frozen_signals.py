@@ -37,26 +37,57 @@ def test_roc_auc_bounds_and_degenerate_labels():
     assert np.isnan(frozen_signals.roc_auc(np.arange(3.0), np.ones(3, bool)))
 
 
-def test_script_scores_every_test_state_of_each_manipulation(tiny_dataset, frozen_nets, tmp_path):
+@pytest.mark.parametrize("split", ["test", "val"])
+def test_script_scores_every_state_of_the_split_for_each_manipulation(
+    split, tiny_dataset, frozen_nets, tmp_path
+):
     from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.dataset.landscape_labels import load_scene_frames
     from affnav_sb3.perception.landscape import LandscapeUNet, save_landscape
+    from affnav_sb3.perception.manipulation import load_classifier, predict_scores
+    from affnav_sb3.planning.problem import MANIPULATIONS
 
     save_landscape(LandscapeUNet(), tmp_path / "landscape.pt")
     out = tmp_path / "auc.json"
     frozen_signals.main(
         ["--dataset", str(tiny_dataset), "--landscape", str(tmp_path / "landscape.pt")]
-        + ["--classifier", str(frozen_nets["classifier"]), "--out", str(out)]
+        + ["--classifier", str(frozen_nets["classifier"]), "--out", str(out), "--split", split]
     )
+    assert json.loads(out.read_text())["split"] == split
     auc = json.loads(out.read_text())["auc"]
     data = Dataset.load(tiny_dataset)
-    test = [s for s in data.scenes.values() if s["split"] == "test"]
-    assert set(auc) == {man for s in test for man, _ in s["affordance_pairs"].values()}
+    test = {n: s for n, s in data.scenes.items() if s["split"] == split}
+    assert test  # the tiny dataset has scenes of both splits
+    assert set(auc) == {man for s in test.values() for man, _ in s["affordance_pairs"].values()}
+    classifier = load_classifier(frozen_nets["classifier"])
+    p_of = {}  # the classifier's P of each test scene's level states, position-major
+    for n, s in test.items():
+        rgb, _ = load_scene_frames(tiny_dataset, n)
+        positions = np.arange(len(s["positions"]))
+        level = (positions[:, None] * 4 + np.arange(4)) * 3 + 1  # horizon 0 of (-30, 0, 30)
+        p_of[n] = predict_scores(classifier, np.ascontiguousarray(rgb[level.ravel()]))
     for m, row in auc.items():
-        scenes = [
-            s
-            for s in data.scenes.values()
-            if s["split"] == "test" and any(man == m for man, _ in s["affordance_pairs"].values())
-        ]
-        assert row["states"] == sum(4 * len(s["positions"]) for s in scenes)
+        # By hand: a scene's positions are its targets of m's affordances; each position is 4
+        # level states (one per rotation), position-major in the frame cache.
+        places = {
+            n: {
+                t
+                for a, (man, _) in s["affordance_pairs"].items()
+                if man == m
+                for t in s["targets"][a]
+            }
+            for n, s in test.items()
+        }
+        places = {n: p for n, p in places.items() if p}
+        n_pos = sum(len(test[n]["positions"]) for n in places)
+        assert row["states"] == 4 * n_pos
+        assert row["target_share"] == pytest.approx(sum(map(len, places.values())) / n_pos)
         assert 0 < row["target_share"] < 1
-        assert 0 <= row["classifier"] <= 1 and 0 <= row["landscape/put"] <= 1
+        # The classifier's column is its P_m over exactly those states and labels.
+        scores, labels = [], []
+        for n, p in places.items():
+            scores.append(p_of[n][:, MANIPULATIONS.index(m)])
+            labels.append(np.repeat(np.isin(np.arange(len(test[n]["positions"])), sorted(p)), 4))
+        want = frozen_signals.roc_auc(np.concatenate(scores), np.concatenate(labels))
+        assert row["classifier"] == pytest.approx(want, abs=1e-9), m
+        assert 0 <= row["landscape/put"] <= 1

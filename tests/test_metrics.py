@@ -226,17 +226,23 @@ def _write(path, records, **extra) -> str:
 def test_paired_cli_compares_two_results_files(tmp_path, capsys):
     from affnav_sb3.metrics import main
 
-    base = _records({m: [(k % 2 == 0, 5, 5) for k in range(8)] for m in MANIPULATIONS})
+    # B succeeds on every other episode, and on 8 more Put episodes; A succeeds on all 48.
+    base = _records(
+        {m: [(k % 2 == 0, 5, 5) for k in range(8)] + ([(True, 5, 5)] * 8 if m == "Put" else [])
+         for m in MANIPULATIONS}
+    )  # fmt: skip
     better = [{**r, "success": True, "spl": 1.0} for r in base]
     main([_write(tmp_path / "a.json", better), _write(tmp_path / "b.json", base)])
     lines = [P_LINE.match(line) for line in capsys.readouterr().out.splitlines()]
     assert all(lines) and len(lines) == 4
     got = {(m[1], m[2]): m for m in lines}
     assert set(got) == {(k, a) for k in ("success", "spl") for a in ("macro", "per episode")}
+    # Per episode: 20 of 48 better. Macro: Heat, Cool, Wash, Store 4/8 each, Put 4/16.
+    expected = {"per episode": 100 * 20 / 48, "macro": 100 * (4 * 0.5 + 0.25) / 5}  # 41.7, 45
     for m in lines:
         diff, n, p_ep = float(m[3]), int(m[4]), float(m[5])
-        assert diff == 50.0 and n == 40
-        assert p_ep < 1e-3  # 20 of 40 episodes better, none worse
+        assert diff == pytest.approx(expected[m[2]], abs=0.05) and n == 48
+        assert p_ep < 1e-3  # 20 of 48 episodes better, none worse
         # 3 scenes and 3 floorplans, every one better: the clustered p is at its floor, 2/2^3.
         assert (int(m[6]), float(m[7]), float(m[8])) == (3, 0.25, 0.25)
         assert (int(m[9]), float(m[10])) == (3, 0.25)
@@ -249,14 +255,19 @@ def test_clustered_p_is_not_small_where_one_scene_carries_the_difference():
     base, better = [], []
     for k in range(400):  # 8 scenes of 50 episodes; A is better in scene 0 alone
         scene = k // 50
-        r = {"episode_id": k, "manipulation": MANIPULATIONS[k % 5],
+        # Scene 0 holds the 50 Heat episodes, so the two averages weigh it differently.
+        manipulation = "Heat" if scene == 0 else MANIPULATIONS[1 + k % 4]
+        r = {"episode_id": k, "manipulation": manipulation,
              "scene": f"F{scene // 2}_{scene % 2}", "floorplan": f"F{scene // 2}",
              "success": float(rng.random() < 0.3)}  # fmt: skip
         r["spl"] = r["success"] / 2
         base.append(r)
         better.append({**r, "success": 1.0, "spl": 0.5} if scene == 0 else r)
-    for average in ("episode", "macro"):
+    gain = sum(1 - r["success"] for r in base[:50])  # A's extra successes, all in scene 0
+    # Per episode each counts 1/400; macro 1/(5 * 50), Heat being one of 5 with 50 episodes.
+    for average, weight in (("episode", 1 / 400), ("macro", 1 / 250)):
         c = compare([better], [base], "success", average)
+        assert c.diff == pytest.approx(100 * gain * weight)
         assert c.diff > 5 and c.p_episodes < 1e-3  # per episode: "significant"
         scenes, floorplans = c.clustered
         assert (scenes.unit, scenes.n, scenes.exact) == ("scenes", 8, True)

@@ -27,18 +27,19 @@ def _runs(
     every: int = 100_000,
     record: bool = True,
     algo: str | None = None,
+    name: str = "Ours_ALL_learned",
 ) -> Path:
     """Run JSONs evaluated every ``every`` steps rounded down to whole vec steps, as train
     does; ``record``: the JSON holds its n_envs (else only config.yml says it); ``algo``: its
-    learner (None: not recorded, as before ``experiments --algo``)."""
+    learner (None: not recorded, as before ``experiments --algo``); ``name``: the runs' file
+    name before ``_s{seed}``."""
     for seed, sr in enumerate(curves):
-        name = f"Ours_ALL_learned_s{seed}"
         steps = [(i + 1) * (every // n_envs) * n_envs for i in range(len(sr))]
         run = {"curve": {"timesteps": steps, "success_rate": sr}, "env_steps_per_s": 1500.0}
         run |= {"n_envs": n_envs} if record else {}
         run |= {"algo": algo} if algo else {}
         (folder / "runs").mkdir(parents=True, exist_ok=True)
-        (folder / "runs" / f"{name}.json").write_text(json.dumps(run))
+        (folder / "runs" / f"{name}_s{seed}.json").write_text(json.dumps(run))
     return folder
 
 
@@ -97,3 +98,18 @@ def test_bad_series_are_one_line(tmp_path: Path) -> None:
     assert _error(["--series", f"64={ppo}", *out]).endswith("trained with ppo, not a2c")
     assert _error(["--series", f"ppo:12={wrong}", *out]).endswith("trained with a2c, not ppo")
     assert "unknown algo 'dqn'; valid: a2c" in _error(["--series", f"dqn:64={ppo}", *out])
+
+
+def test_model_picks_whose_runs_are_read(tmp_path: Path) -> None:
+    # One folder holds both models' runs; --model BASELINE reads BASELINE_s*.json only.
+    both = _runs(tmp_path / "12", 12, [[0.1, 0.3], [0.3, 0.5]])
+    _runs(both, 12, [[0.6, 0.8], [0.8, 1.0]], name="BASELINE")
+    out = tmp_path / "out"
+    for model, mean in (("Ours(ALL)", [0.2, 0.4]), ("BASELINE", [0.7, 0.9])):
+        n_envs_curves.main(["--series", f"12={both}", "--model", model, "--out", str(out)])
+        record = json.loads((out / "n_envs_curves.json").read_text())
+        assert record["model"] == model
+        assert record["summary"]["12"]["mean"] == pytest.approx(mean)
+    cmd = [sys.executable, str(REPO / "scripts/n_envs_curves.py"), "--series", f"12={both}"]
+    p = subprocess.run([*cmd, "--model", "OMG", "--out", str(out)], capture_output=True, text=True)
+    assert p.returncode == 2 and "invalid choice: 'OMG'" in p.stderr
