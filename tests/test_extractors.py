@@ -245,6 +245,26 @@ def test_fast_first_layer_equals_padded_reference(graph: OMGraph, space: spaces.
     th.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("stage", [1, 3])
+def test_appearance_stage_is_the_map_that_is_roi_pooled(graph, space, stage) -> None:
+    ext = OMGExtractor(space, graph, **SMALL, appearance_stage=stage)
+    obs = batch(space, 3)
+    cls = ext.classifier.module
+    with th.no_grad():
+        maps, _, _ = cls.forward_maps(obs["rgb"])
+        stage_map, *_ = ext.classify(obs["rgb"])
+        tools = ext.tool_features(stage_map, obs["detections"])
+        pooled, valid = roi_average_pool(maps[stage - 1], obs["detections"][..., 1:5])
+    # The stage's map (stride 2^(stage+1)) is the one read, and its channels are projected.
+    th.testing.assert_close(stage_map, maps[stage - 1])
+    assert ext.appearance.in_features == cls.map_channels(stage) == maps[stage - 1].shape[1]
+    detected = (valid & (obs["detections"][..., 0] > 0))[..., None]
+    assert detected.any()
+    th.testing.assert_close(tools[..., 5:], ext.appearance(pooled) * detected)
+    with pytest.raises(ValueError, match="appearance_stage must be 1-4, got 5"):
+        OMGExtractor(space, graph, **SMALL, appearance_stage=5)
+
+
 def test_batch_samples_do_not_interact(graph: OMGraph, space: spaces.Dict) -> None:
     ext = OMGExtractor(space, graph, **SMALL, rgb_branch="cnn")
     obs = batch(space, 4)

@@ -269,6 +269,56 @@ def test_timeout_is_reported_counted_and_not_cached(monkeypatch):
     assert stats["failures"] == {"timeout after 0.05s": 2}
 
 
+@pytest.mark.parametrize("search", sorted(planner_module.SEARCHES))
+@pytest.mark.parametrize("heuristic", sorted(planner_module.HEURISTICS))
+def test_each_search_and_heuristic_is_the_one_that_plans(monkeypatch, search, heuristic):
+    # Spies on the named search and heuristic: the planner must call exactly those.
+    called, real_search = [], planner_module.SEARCHES[search]
+
+    def spy_search(task, h):
+        called.append(search)
+        return real_search(task, h)
+
+    monkeypatch.setitem(planner_module.SEARCHES, search, spy_search)
+
+    class SpyHeuristic(planner_module.HEURISTICS[heuristic]):
+        def __call__(self, node):
+            called.append(heuristic)
+            return super().__call__(node)
+
+    monkeypatch.setitem(planner_module.HEURISTICS, heuristic, SpyHeuristic)
+    _, result = plan("Heat", BREAD, [MICROWAVE], Planner(search=search, heuristic=heuristic))
+    assert called[0] == search and set(called[1:]) == {heuristic}
+    # Every combination finds the microwave's five steps: the only plan of this problem.
+    assert [s.action for s in result.steps] == [
+        "open", "put-in", "close", "toggle-on", "heat-microwave"
+    ]  # fmt: skip
+
+
+def test_no_time_limit_lets_a_slow_search_finish(monkeypatch):
+    class SlowHeuristic(planner_module.HEURISTICS["hadd"]):
+        def __call__(self, node):
+            time.sleep(0.01)
+            return super().__call__(node)
+
+    monkeypatch.setitem(planner_module.HEURISTICS, "slow", SlowHeuristic)
+    problem = build_problem("Heat", BREAD, [MICROWAVE])
+    assert Planner(time_limit=0.005, heuristic="slow").plan(problem).reason.startswith("timeout")
+    assert Planner(time_limit=None, heuristic="slow").plan(problem).reason == "ok"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"search": "bfs"}, "unknown search 'bfs'; valid: astar, gbfs"),
+        ({"heuristic": "lmcut"}, "unknown heuristic 'lmcut'; valid: blind, hadd, hff"),
+    ],
+)
+def test_unknown_search_or_heuristic_names_the_valid_ones(kwargs, message):
+    with pytest.raises(ValueError, match=f"^{message}$"):
+        Planner(**kwargs)
+
+
 def test_unknown_manipulation_names_the_valid_ones():
     with pytest.raises(ValueError) as err:
         build_problem("Heta", BREAD, [MICROWAVE])

@@ -118,8 +118,12 @@ class Planner:
     def __init__(
         self, time_limit: float | None = 2.0, search: str = "astar", heuristic: str = "hadd"
     ):
-        if search not in SEARCHES or heuristic not in HEURISTICS:
-            raise ValueError(f"search in {sorted(SEARCHES)}, heuristic in {sorted(HEURISTICS)}")
+        for what, name, valid in (
+            ("search", search, SEARCHES),
+            ("heuristic", heuristic, HEURISTICS),
+        ):
+            if name not in valid:
+                raise ValueError(f"unknown {what} {name!r}; valid: {', '.join(sorted(valid))}")
         self.time_limit, self.search, self.heuristic = time_limit, search, heuristic
         self._cache: dict[str, tuple[tuple[PlanStep, ...] | None, str]] = {}
         self._calls = self._hits = self._timeouts = 0
