@@ -250,9 +250,6 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Precompute a model's frozen features.")
     ap.add_argument("--model", type=Path, required=True, help="a saved model.zip")
     ap.add_argument("--dataset", type=Path, help="dataset folder (default: the model's)")
-    ap.add_argument(
-        "--image-size", type=int, help="the frames' size (default: the model's; no other is read)"
-    )
     args = ap.parse_args(argv)
     from affnav_sb3.models import UsageError, load_model, model_dataset
 
@@ -262,12 +259,7 @@ def main(argv: list[str] | None = None) -> None:
         extractor = model.policy.features_extractor
         if not hasattr(extractor, "frozen_networks"):
             raise UsageError(f"{args.model}'s extractor has no frozen networks")
-        size = model.observation_space["rgb"].shape[-1]  # (3, size, size)
-        if args.image_size not in (None, size):
-            raise UsageError(
-                f"--image-size {args.image_size}: the model reads {size}-pixel frames, so a table "
-                "of another size would never be read; leave the flag out"
-            )
+        size = model.observation_space["rgb"].shape[-1]  # (3, size, size): the one size read
         dtype = model_table_dtype(model)
         tables = attach(extractor, dataset, size, True, ("train", "val", "test"), dtype)
     except (ValueError, FileNotFoundError, DatasetError, UsageError) as e:

@@ -34,7 +34,7 @@ from affnav_sb3.extractors.omg import omg_policy_kwargs
 from affnav_sb3.graph import OMGraph
 from affnav_sb3.models import UsageError, dataset_identity
 from affnav_sb3.perception.manipulation import checkpoint_sha256, load_checkpoint
-from affnav_sb3.spec import EXTRACTORS, RunSpec
+from affnav_sb3.spec import EXTRACTORS, RunSpec, frozen_networks_read
 
 log = logging.getLogger(__name__)
 
@@ -275,9 +275,13 @@ def extractor_setup(
     if ablation in ("objnav", "intexp") and rgb_branch != "encoder":
         raise UsageError(f"--extractor {extractor} reads the generic encoder; drop --rgb-branch")
     # Only the networks that a branch reads are trained and recorded.
-    needs_classifier = ablation not in ("rgb", "objnav", "intexp") or rgb_branch == "classifier"
-    clf = resolve_frozen("classifier", classifier, dataset, progress) if needs_classifier else None
-    enc = resolve_frozen("encoder", encoder, dataset, progress) if rgb_branch == "encoder" else None
+    read = [n in frozen_networks_read(extractor, rgb_branch) for n in ("classifier", "encoder")]
+    clf = (
+        resolve_frozen("classifier", classifier, dataset, progress)
+        if "classifier" in read
+        else None
+    )
+    enc = resolve_frozen("encoder", encoder, dataset, progress) if "encoder" in read else None
     extra: dict = {}
     if ablation == "objnav":
         kwargs, extra = _objnav_kwargs(dataset, graph, enc, word_vectors)
@@ -313,8 +317,10 @@ def extractor_setup(
             **extra,
             "graph_sha256": graph.sha256,
             "word_vectors": str(word_vectors) if word_vectors else "shipped MiniLM table",
-            "classifier": _frozen_record(classifier, ek.get("classifier_path"), needs_classifier),
-            "encoder": _frozen_record(encoder, ek.get("encoder_path"), rgb_branch == "encoder"),
+            "classifier": _frozen_record(
+                classifier, ek.get("classifier_path"), "classifier" in read
+            ),
+            "encoder": _frozen_record(encoder, ek.get("encoder_path"), "encoder" in read),
         },
     }
     if ablation == "intexp":

@@ -57,6 +57,8 @@ PROBABILITIES = ("raw", "calibrated")
 #: (``--adjacency``, ``--probabilities``).
 OMG_EXTRACTORS = ("omg", "rgb", "graph", "affor")
 GCN_EXTRACTORS = ("omg", "graph", "affor")
+#: The frozen networks (``--classifier``, ``--encoder``, ``--landscape``).
+FROZEN_NETWORKS = ("classifier", "encoder", "landscape")
 #: Fields added after runs were first stored, with the value that reproduces those runs: a
 #: ``config.yml`` without one still resumes.
 LATER_FIELDS = {
@@ -209,6 +211,21 @@ def _choice(name: str, value: Any, valid: tuple[str, ...] | list[str]) -> str | 
     return f"unknown {flag(name)} {value!r}; valid: {', '.join(valid)}"
 
 
+def frozen_networks_read(extractor: str, rgb_branch: str) -> tuple[str, ...]:
+    """The frozen networks that an extractor reads: only those are trained and recorded, and a
+    checkpoint given for another is refused.
+
+    :param extractor: an ``--extractor`` name.
+    :param rgb_branch: the RGB branch's input (``--rgb-branch``).
+    """
+    reads = {
+        "classifier": extractor in GCN_EXTRACTORS or rgb_branch == "classifier",
+        "encoder": rgb_branch == "encoder",
+        "landscape": extractor == "intexp",
+    }
+    return tuple(n for n in FROZEN_NETWORKS if reads[n])
+
+
 def _checkpoint_choice(name: str, value: Any, words: tuple[str, ...]) -> str | None:
     if isinstance(value, str) and value:
         return None
@@ -227,7 +244,7 @@ def field_errors(spec: RunSpec) -> list[str]:
         _choice("dtype", spec.dtype, DTYPES),
         _choice("adjacency", spec.adjacency, ADJACENCIES),
         _choice("probabilities", spec.probabilities, PROBABILITIES),
-        *(_checkpoint_choice(n, getattr(spec, n), ("auto", "none")) for n in _FROZEN),
+        *(_checkpoint_choice(n, getattr(spec, n), ("auto", "none")) for n in FROZEN_NETWORKS),
         _checkpoint_choice("detector", spec.detector, ("auto", "gt", "noisy")),
     ]
     if not isinstance(spec.env, str) or not spec.env.startswith("AffNav/"):
@@ -258,6 +275,24 @@ def field_errors(spec: RunSpec) -> list[str]:
                 f"{flag(name)}: --extractor {spec.extractor} does not read it; it applies to "
                 f"{', '.join(readers)}"
             )
+    if spec.extractor in EXTRACTORS and spec.rgb_branch in RGB_BRANCHES:
+        read = frozen_networks_read(spec.extractor, spec.rgb_branch)
+        # A checkpoint that nothing reads is a mistake; "auto" and "none" ask for nothing
+        # particular, so one set of flags serves every extractor.
+        for name in FROZEN_NETWORKS:
+            if getattr(spec, name) in ("auto", "none") or name in read:
+                continue
+            readers = [e for e in EXTRACTORS if name in frozen_networks_read(e, spec.rgb_branch)]
+            errors.append(
+                f"{flag(name)} {getattr(spec, name)}: --extractor {spec.extractor} reads no "
+                f"{name} with --rgb-branch {spec.rgb_branch}; "
+                + (f"it applies to {', '.join(readers)}" if readers else "no extractor does")
+            )
+    if spec.dtype == "bf16" and spec.policy != POLICIES["a2c"]:
+        errors.append(
+            f"--dtype bf16: {spec.policy} has no bf16 features; it applies to "
+            f"{POLICIES['a2c']} (--algo a2c or ppo)"
+        )
     if spec.probabilities == "calibrated" and spec.classifier == "none":
         errors.append(
             "--probabilities calibrated: needs a trained classifier (not --classifier none)"
@@ -283,9 +318,6 @@ def field_errors(spec: RunSpec) -> list[str]:
     if spec.algo in ALGOS:
         errors += hyperparam_errors(spec.algo, spec.hyperparams)
     return [e for e in errors if e]
-
-
-_FROZEN = ("classifier", "encoder", "landscape")
 
 
 def _device_error(device: Any) -> str | None:

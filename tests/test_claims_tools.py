@@ -120,11 +120,6 @@ def test_features_command_builds_the_models_tables(tiny_dataset, tmp_path) -> No
         folder = Path(line.rsplit(" in ", 1)[1])
         assert folder.is_dir() and list(folder.glob("*.npy")), line
         assert int(line.split(": ")[1].split(" frames")[0]) > 0, line
-    # Its tables are of the model's frame size: another would never be read.
-    from affnav_sb3 import features
-
-    with pytest.raises(SystemExit, match="--image-size 32: the model reads 64-pixel frames"):
-        features.main(["--model", str(model), "--image-size", "32"])
 
 
 def test_plots_draws_a_learning_curve(tmp_path) -> None:

@@ -89,6 +89,45 @@ def test_each_bad_field_gives_its_line(field: str, value, line: str) -> None:
     assert got.startswith(line), got
 
 
+@pytest.mark.parametrize(
+    "fields, line",
+    [
+        (
+            {"extractor": "rgb", "classifier": "clf.pt"},
+            "--classifier clf.pt: --extractor rgb reads no classifier with --rgb-branch "
+            "encoder; it applies to omg, graph, affor",
+        ),
+        (
+            {"extractor": "omg", "landscape": "land.pt"},
+            "--landscape land.pt: --extractor omg reads no landscape with --rgb-branch encoder; "
+            "it applies to intexp",
+        ),
+        (
+            {"extractor": "rgb", "rgb_branch": "cnn", "encoder": "enc.pt"},
+            "--encoder enc.pt: --extractor rgb reads no encoder with --rgb-branch cnn; no "
+            "extractor does",
+        ),
+        (
+            {"algo": "recurrent_ppo", "policy": "MultiInputLstmPolicy", "dtype": "bf16"},
+            "--dtype bf16: MultiInputLstmPolicy has no bf16 features; it applies to "
+            "MultiInputPolicy (--algo a2c or ppo)",
+        ),
+    ],
+)
+def test_a_choice_that_nothing_reads_is_refused(fields: dict, line: str) -> None:
+    with pytest.raises(UsageError) as e:
+        RunSpec(**fields)
+    assert str(e.value) == line
+
+
+def test_the_same_choices_pass_where_they_are_read() -> None:
+    RunSpec(extractor="intexp", landscape="land.pt")
+    RunSpec(extractor="rgb", rgb_branch="classifier", classifier="clf.pt")
+    RunSpec(algo="ppo", dtype="bf16")
+    # "auto" and "none" ask for no checkpoint: one set of flags serves every extractor.
+    RunSpec(extractor="rgb", rgb_branch="cnn", classifier="none", encoder="none", landscape="none")
+
+
 def test_several_bad_fields_give_one_line_each() -> None:
     with pytest.raises(UsageError) as e:
         RunSpec(algo="dqn", n_envs=0, seed=-1)
