@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from affnav_sb3.dataset.folder import Dataset
-from affnav_sb3.experiments import DETECTION_READERS, run_name
+from affnav_sb3.experiments import DETECTION_READERS, DETECTORS, run_name
 from affnav_sb3.planning.problem import MANIPULATIONS
 
 
@@ -92,7 +92,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dataset", type=Path, required=True, help="the runs' dataset")
     ap.add_argument("--models", nargs="+", required=True, help="model names of the run files")
     ap.add_argument(
-        "--detector", default="learned", help="the runs' detections (as in --detectors)"
+        "--detector",
+        default="learned",
+        choices=DETECTORS,
+        help="the runs' detections (as in --detectors)",
     )
     ap.add_argument("--out", type=Path, help="write every table as JSON here")
     args = ap.parse_args(argv)

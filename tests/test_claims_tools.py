@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -101,7 +102,9 @@ def test_noisy_defaults_to_the_measured_rates(tiny_dataset) -> None:
     assert abs(reported / absent - rates["false_positive_rate"]) < 0.04
 
 
-def test_features_command_builds_the_models_tables(tiny_dataset, tmp_path) -> None:
+def test_features_command_builds_the_models_tables(
+    tiny_dataset, tmp_path, monkeypatch, capsys
+) -> None:
     from affnav_sb3.train import main
 
     main(
@@ -120,6 +123,25 @@ def test_features_command_builds_the_models_tables(tiny_dataset, tmp_path) -> No
         folder = Path(line.rsplit(" in ", 1)[1])
         assert folder.is_dir() and list(folder.glob("*.npy")), line
         assert int(line.split(": ")[1].split(" frames")[0]) > 0, line
+    # --dataset: another dataset's tables (a hard-linked copy), attached without computing them.
+    from affnav_sb3 import features
+
+    other = tmp_path / "other"
+    shutil.copytree(
+        tiny_dataset, other, copy_function=os.link, ignore=shutil.ignore_patterns("features")
+    )
+    built, attach = [], features.attach
+    monkeypatch.setattr(
+        features,
+        "attach",
+        lambda ext, dataset, size, progress, build, dtype: (
+            built.append(Path(dataset)) or attach(ext, dataset, size, progress, (), dtype)
+        ),
+    )
+    features.main(["--model", str(model), "--dataset", str(other)])
+    (line,) = [line for line in capsys.readouterr().out.splitlines() if " frames x " in line]
+    assert built == [other]
+    assert Path(line.rsplit(" in ", 1)[1]).is_relative_to(other.resolve())
 
 
 def test_plots_draws_a_learning_curve(tmp_path) -> None:

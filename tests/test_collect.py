@@ -268,3 +268,31 @@ def test_frames_passes_every_size_on(tiny_dataset, tmp_path, monkeypatch):
     argv = ["--preset", "tiny", "--out", str(copy), "--resume", "--no-detector", "--workers", "2"]
     collect_mod.main([*argv, "--frames", "32", "64"])
     assert calls == [([32, 64], 2)]
+
+
+class _Mined(Exception):
+    """Raised by the stand-in for the scene runner: nothing is mined."""
+
+
+@pytest.mark.parametrize(
+    "flags, seed, ray",
+    [([], 0, None), (["--seed", "3"], 3, None), (["--ray", "local"], 0, "local")],
+)
+def test_seed_and_ray_reach_the_scene_runner(flags, seed, ray, tmp_path, monkeypatch):
+    # The scenes mined (--seed picks their variants) and where (--ray: a Ray cluster).
+    import affnav_sb3.collect as collect_mod
+
+    seen = {}
+
+    def run(todo, workers, ray_address):
+        seen.update(tasks=list(todo), ray=ray_address)
+        raise _Mined
+        yield  # a generator, as the real one
+
+    monkeypatch.setattr(collect_mod, "_run", run)
+    out = tmp_path / "data"
+    with pytest.raises(_Mined):
+        collect_mod.main(["--preset", "tiny", "--out", str(out), "--no-detector", *flags])
+    # Seed 3's variants are not seed 0's (test_seed_picks_other_variants_of_the_same_floorplans).
+    assert seen == {"tasks": preset_scenes("tiny", seed), "ray": ray}
+    assert store.read_json(out, store.BUILD_SETTINGS)["seed"] == seed

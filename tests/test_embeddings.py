@@ -205,3 +205,49 @@ def test_malformed_glove_file_names_the_line(tmp_path) -> None:
     path.write_text("bread 1 0 0\ntoaster 1 x 0\n", encoding="utf-8")
     with pytest.raises(ValueError, match="bad.txt:2"):
         load_word_vectors(path)
+
+
+def _script(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_make_word_vectors_writes_out_and_checks_it(tmp_path, monkeypatch, capsys) -> None:
+    script = _script("make_word_vectors")
+
+    def embed(words: list[str]) -> tuple[np.ndarray, dict[str, str]]:
+        # Stands in for MiniLM (nothing can be downloaded here): word k is the k-th unit vector.
+        return np.eye(len(words), dtype=np.float32), {"model": "eye", "dim": str(len(words))}
+
+    monkeypatch.setattr(script, "embed", embed)
+    monkeypatch.setattr(sys, "path", [*sys.path])  # main puts the checkout on it
+    # Were --out ignored, the table would land here (the default), not on the shipped one.
+    monkeypatch.setattr(script, "DEFAULT_OUT", tmp_path / "default.npz")
+    out = tmp_path / "mine" / "table.npz"
+    assert script.main(["--out", str(out)]) == 0
+    assert not (tmp_path / "default.npz").exists()
+    table = load_word_vectors(out)
+    words = required_vocabulary()
+    assert table.words == words and table.meta["model"] == "eye"
+    np.testing.assert_array_equal(table.word(words[1]), np.eye(len(words))[1])
+    assert f"wrote {out}: {len(words)} words x {len(words)}" in capsys.readouterr().out
+    # --check compares without writing: 0 on the unchanged table...
+    before = out.read_bytes()
+    assert script.main(["--out", str(out), "--check"]) == 0
+    assert out.read_bytes() == before
+    assert "max abs difference 0.00e+00" in capsys.readouterr().out
+    # ... 1 once a vector is edited (by 0.5 > its 1e-4 tolerance), or a word is dropped.
+    edited = np.eye(len(words), dtype=np.float32)
+    edited[0, 0] = 0.5
+    script.write_table(out, words, edited, {"model": "eye"})
+    assert script.main(["--out", str(out), "--check"]) == 1
+    assert "max abs difference 5.00e-01" in capsys.readouterr().out
+    script.write_table(out, words[1:], edited[1:], {"model": "eye"})
+    assert script.main(["--out", str(out), "--check"]) == 1
+    assert f"vocabulary differs: ['{words[0]}']" in capsys.readouterr().out

@@ -459,3 +459,32 @@ def test_paired_runs_script_tests_any_two_models(tmp_path, capsys):
             ["--runs", str(tmp_path), "--pairs", "Ours(ALL)-INTEXP", "--manipulation", "Slice"]
         )
     assert "invalid choice: 'Slice'" in capsys.readouterr().err
+
+
+class _Trained(Exception):
+    """Raised by the stand-in for ``train.run``: the flags below act before any training."""
+
+
+@pytest.mark.parametrize(
+    "flags, passed",
+    [
+        ([], {"threads": 2, "progress": False}),
+        (["--num-threads", "3"], {"threads": 3, "progress": False}),
+        (["--progress"], {"threads": 2, "progress": True}),
+    ],
+)
+def test_run_flags_reach_the_training_run(flags, passed, tiny_dataset, tmp_path, monkeypatch):
+    # What each run is trained with: its spec's torch threads and the progress bars.
+    from affnav_sb3 import train
+
+    seen = {}
+
+    def run(spec, logs, progress=False, resume=False):
+        seen.update(threads=spec.num_threads, progress=progress)
+        raise _Trained
+
+    monkeypatch.setattr(train, "run", run)
+    argv = ["--protocol", "smoke", "--dataset", str(tiny_dataset), "--out", str(tmp_path)]
+    with pytest.raises(_Trained):
+        main([*argv, "--tables", "3", "--models", "BASELINE", "--no-figures", *flags])
+    assert seen == passed

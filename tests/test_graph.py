@@ -338,3 +338,23 @@ def test_show_cli_reports_unwritable_out(tmp_path: Path, capsys) -> None:
         assert show_main(["--dataset", str(tmp_path), "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"--out {out}" in err and message in err
+
+
+def test_show_cli_title_reaches_the_figure(tmp_path: Path, monkeypatch) -> None:
+    from matplotlib.axes import Axes
+
+    titles: list[str] = []
+    set_title = Axes.set_title
+
+    def spy(self, label, *args, **kwargs):
+        titles.append(label)
+        return set_title(self, label, *args, **kwargs)
+
+    monkeypatch.setattr(Axes, "set_title", spy)
+    tiny_graph().save(tmp_path / "graph.json")
+    argv = ["--graph", str(tmp_path / "graph.json"), "--out", str(tmp_path / "a.png")]
+    assert show_main(argv) == 0
+    # Without --title: the node and edge counts (Heat-Microwave, Heat-Toaster, Toaster-Bread).
+    assert titles == ["Object-to-Manipulation Graph: 5 nodes, 3 edges"]
+    assert show_main([*argv, "--title", "My kitchen OMG"]) == 0
+    assert titles[1:] == ["My kitchen OMG"]

@@ -340,3 +340,38 @@ def test_paired_cli_refuses_what_it_cannot_pair(case, tmp_path):
     assert text.startswith("error: ") and message in text and "\n" not in text
     if case not in ("other dataset", "other split", "other episodes", "no shared"):
         assert "b.json" in text or "nope.json" in text  # names the file
+
+
+def test_paired_cli_seed_changes_the_monte_carlo_p_and_the_bootstrap(tmp_path, capsys):
+    from affnav_sb3.metrics import main
+
+    # 8 episodes per manipulation. B wins Heat's 8; A wins Cool's 8 and half of Wash: A − B =
+    # (12 − 8) / 40 = +10 points, macro (−1 + 1 + 0.5) / 5 = +10 too.
+    b = _records({m: [(m == "Heat", 5, 5)] * 8 for m in MANIPULATIONS})
+    a = _records(
+        {m: [(m == "Cool" or (m == "Wash" and k < 4), 5, 5) for k in range(8)]
+         for m in MANIPULATIONS}
+    )  # fmt: skip
+    # Nine scenes of 4 or 5 episodes, not _records' three, whose few bootstrap values would
+    # give one interval whatever the seed.
+    a, b = ([{**r, "scene": f"S{r['episode_id'] % 9}_0"} for r in x] for x in (a, b))
+    files = [_write(tmp_path / "a.json", a), _write(tmp_path / "b.json", b)]
+
+    def run(*flags: str) -> str:
+        main([*files, *flags])
+        return capsys.readouterr().out
+
+    default, one = run(), run("--seed", "1")
+    assert run("--seed", "0") == default  # 0 is the default
+    assert run("--seed", "1") == one  # a seed repeats itself
+    # The per-episode p is drawn (10,000 flips) and the interval bootstrapped: the seed shows.
+    lines = [line.split("; ") for line in (default + one).splitlines()]
+    assert len(lines) == 8
+    for m0, m1 in zip(lines[:4], lines[4:]):
+        assert m0[0] == m1[0] and m0[0].endswith("A − B = +10.0 points over 40 shared episodes")
+        assert m0[1] != m1[1]  # the p text
+    assert any(m0[2] != m1[2] for m0, m1 in zip(lines[:4], lines[4:]))  # the CI text
+    # Both estimate the exact p: 20 units of ±1 summing to 4 or more in size, 2 P(Bin(20,
+    # 1/2) <= 8) = 0.5034; Monte Carlo s.e. 0.005.
+    for m in (P_LINE.match(line) for line in (default + one).splitlines()):
+        assert float(m[5]) == pytest.approx(0.5034, abs=0.02)

@@ -82,3 +82,37 @@ def test_the_script_reads_every_seed_of_a_model(tiny_dataset, tmp_path, capsys):
     with pytest.raises(SystemExit):
         stop_confusion.main([*argv, "--models", "Ours(GRAPH)"])  # no run files
     assert "no run files of Ours(GRAPH)" in capsys.readouterr().err
+
+
+def test_detector_picks_which_run_files_are_read(tmp_path, monkeypatch, capsys):
+    # A hand-made dataset of the one scene above, and one run file per detector of Ours(ALL).
+    data = SimpleNamespace(scenes={"S": SCENE})
+    monkeypatch.setattr(stop_confusion, "Dataset", SimpleNamespace(load=lambda path: data))
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    made = {
+        "Ours_ALL_learned_s0": [_rec("Cool", 0)],  # stops at a Heat place
+        "Ours_ALL_s0": [_rec("Cool", 9), _rec("Cool", 9)],  # the gt run: twice, nowhere
+    }
+    for name, records in made.items():
+        (runs / f"{name}.json").write_text(json.dumps({"test_sampled": records}))
+    out = tmp_path / "confusion.json"
+    argv = ["--runs", str(tmp_path), "--dataset", "unused", "--models", "Ours(ALL)", "--out"]
+
+    def cool(*flags: str) -> tuple[list[str], dict]:
+        stop_confusion.main([*argv, str(out), *flags])
+        result = json.loads(out.read_text())["Ours(ALL)"]
+        return result["runs"], result["table"]["Cool"]
+
+    files, row = cool()  # learned by default
+    assert files == ["Ours_ALL_learned_s0.json"]
+    assert row["failed_with_done"] == 1 and row["at"]["Heat"] == 1.0
+    files, row = cool("--detector", "gt")
+    assert files == ["Ours_ALL_s0.json"]
+    assert row["failed_with_done"] == 2 and row["at"]["Heat"] == 0.0
+    with pytest.raises(SystemExit):
+        cool("--detector", "noisy")  # no Ours_ALL_noisy_s*.json
+    assert "no run files of Ours(ALL)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cool("--detector", "yolo")  # not a detector of the tables
+    assert "invalid choice: 'yolo'" in capsys.readouterr().err

@@ -1,12 +1,16 @@
 """Each of ``train``'s run options changes what it says, and nothing else: one tiny run per
 flag, probed for its train env, its evaluation's actions, its TensorBoard folder and its
-logged updates, against the same run without the flag."""
+logged updates, against the same run without the flag. The options that act before training
+(the env, its kwargs, the YAML file, threads, device, the landscape) are probed on the built
+model, and the run stops there."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+import torch as th
+import yaml
 
 from affnav_sb3 import callbacks
 from affnav_sb3 import train as train_module
@@ -74,3 +78,92 @@ def _probe(tiny_dataset: Path, extra: list[str], tmp_path: Path, monkeypatch) ->
 )
 def test_each_run_flag_changes_what_it_says(tiny_dataset, tmp_path, monkeypatch, extra, changes):
     assert _probe(tiny_dataset, extra, tmp_path, monkeypatch) == {**DEFAULT, **changes}
+
+
+LIVE = "AffNav/AffordanceNavLive-v0"  # the env id registered with the live backend
+
+#: What the run without any of the flags builds before it trains.
+BUILT = {
+    "vec_env": "AffordanceNavVecEnv",
+    "backend": "CacheBackend",
+    "max_steps": {None},  # the protocol's limit (100, or 200 in living rooms)
+    "learning_rate": 1e-4,  # the shipped a2c.yml
+    "threads": 1,  # ARGS's --num-threads
+    "device": "cpu",  # --device's default, as given to the algorithm
+}
+
+
+class _Built(Exception):
+    """Raised where the probed run has built its model: nothing below trains."""
+
+
+def _built(
+    tiny_dataset: Path, extra: list[str], tmp_path: Path, monkeypatch
+) -> tuple[dict, object]:
+    """What one run built before training, and its model; ``CONF`` in ``extra`` stands for the
+    shipped a2c.yml with learning_rate 0.005."""
+    seen: dict = {}
+    real_algo, real_build = train_module.algo_class, train_module.build_model
+
+    def algo_class(name):
+        cls = real_algo(name)
+        return lambda *a, **kw: seen.update(device=kw["device"]) or cls(*a, **kw)
+
+    def build_model(spec, env, *a):
+        # Inside train.run, which sets the run's torch threads and restores them after.
+        seen.update(env=env, model=real_build(spec, env, *a), threads=th.get_num_threads())
+        raise _Built
+
+    monkeypatch.setattr(train_module, "algo_class", algo_class)
+    monkeypatch.setattr(train_module, "build_model", build_model)
+    conf = tmp_path / "a2c.yml"
+    table = yaml.safe_load((train_module.CONFIG_DIR / "a2c.yml").read_text())
+    table[train_module.ENV_ID] = {**table[train_module.ENV_ID], "learning_rate": 0.005}
+    conf.write_text(yaml.safe_dump(table))
+    argv = ["--dataset", str(tiny_dataset), "-f", str(tmp_path / "logs"), *ARGS]
+    argv += [str(conf) if a == "CONF" else a for a in extra]
+    with pytest.raises(_Built):
+        train_module.train(train_module.build_parser().parse_args(argv))
+    model, env = seen.pop("model"), seen.pop("env")
+    built = {
+        **seen,
+        "vec_env": type(env).__name__,
+        "backend": type(env.envs[0].unwrapped.backend).__name__,
+        "max_steps": {e.unwrapped.max_steps for e in env.envs},
+        "learning_rate": model.policy.optimizer.param_groups[0]["lr"],
+    }
+    env.close()
+    return built, model
+
+
+@pytest.mark.parametrize(
+    "extra, changes",
+    [
+        ([], {}),
+        (["--env", LIVE], {"vec_env": "DummyVecEnv", "backend": "LiveBackend"}),  # shipped entry
+        (["--env-kwargs", "max_steps:2"], {"max_steps": {2}}),
+        (["-conf", "CONF"], {"learning_rate": 0.005}),
+        (["--num-threads", "2"], {"threads": 2}),
+        # A CPU machine: "auto" picks the CPU too, so what the flag changes is what SB3 is given.
+        (["--device", "auto"], {"device": "auto"}),
+    ],
+    ids=lambda v: " ".join(v) if isinstance(v, list) else None,
+)
+def test_each_build_flag_changes_what_it_says(tiny_dataset, tmp_path, monkeypatch, extra, changes):
+    assert _built(tiny_dataset, extra, tmp_path, monkeypatch)[0] == {**BUILT, **changes}
+
+
+def test_landscape_flag_loads_that_checkpoint_into_intexp(tiny_dataset, tmp_path, monkeypatch):
+    from affnav_sb3.extractors.intexp import landscape_for_inference
+    from affnav_sb3.perception.landscape import LandscapeUNet, load_landscape, save_landscape
+
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(1)  # not the untrained default's seed 2: "none" gives other weights
+        save_landscape(LandscapeUNet(), tmp_path / "landscape.pt")
+    extra = ["--extractor", "intexp", "--landscape", str(tmp_path / "landscape.pt")]
+    model = _built(tiny_dataset, extra, tmp_path, monkeypatch)[1]
+    # The extractor holds the file's UNet with its BatchNorms folded, as every frozen landscape.
+    want = landscape_for_inference(load_landscape(tmp_path / "landscape.pt")).state_dict()
+    got = model.policy.features_extractor.landscape.module.state_dict()
+    assert list(got) == list(want)
+    assert all(th.equal(got[k], want[k]) for k in want)

@@ -86,3 +86,44 @@ def test_bad_input_is_one_line_before_any_work(
         why_cool_fails.main([*argv, "--models", "BASELINE", *flags])
     assert f"error: {message}" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_seed_picks_the_run_read_and_seeds_the_train_episodes(tmp_path, monkeypatch):
+    # Hand-made runs of BASELINE, seeds 0 and 1, and spies for the work: no training here.
+    runs = tmp_path / "exp"
+    (runs / "runs").mkdir(parents=True)
+    ends = {0: {"manipulation": "Put", "success": True, "stopped_by": "done"},
+            1: {"manipulation": "Cool", "success": False, "stopped_by": "max_steps"}}  # fmt: skip
+    for seed, record in ends.items():
+        (runs / "runs" / f"BASELINE_s{seed}.json").write_text(
+            json.dumps({"test_sampled": [record | {"distance_left": 3}]})
+        )
+        folder = runs / "logs" / f"BASELINE_s{seed}" / "a2c" / "AffNav-AffordanceNav-v0_1"
+        folder.mkdir(parents=True)
+        (folder / "best_model.zip").write_bytes(b"")
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "manifest.json").write_text("{}")
+    trained, mapped = [], []
+
+    def train_spy(zip_path, dataset, n, seed, manipulations):
+        trained.append((zip_path.parts[-4], seed))
+        return []
+
+    def never(*args, **kwargs):
+        raise AssertionError("the run files have the end fields: nothing to evaluate")
+
+    monkeypatch.setattr(why_cool_fails, "train_scene_records", train_spy)
+    monkeypatch.setattr(why_cool_fails, "evaluate", never)
+    monkeypatch.setattr(why_cool_fails, "plot_outcomes", lambda tests, out: None)
+    monkeypatch.setattr(why_cool_fails, "plot_map", lambda *args: mapped.append(args[1]))
+
+    def counts(*flags: str) -> dict[str, int]:
+        out = tmp_path / "out"
+        summary = _main(runs, tmp_path / "data", out, *flags)
+        return {m: row["n"] for m, row in summary["BASELINE"]["test"].items() if row["n"]}
+
+    assert counts() == {"Put": 1}  # seed 0 by default
+    assert trained == [("BASELINE_s0", 0)] and mapped == []
+    assert counts("--seed", "1") == {"Cool": 1}  # seed 1's run file...
+    assert trained[1:] == [("BASELINE_s1", 1)]  # ... its checkpoint, and seeded with 1
+    assert mapped == ["Cool"]  # its Cool failure is mapped

@@ -345,3 +345,33 @@ def test_frame_hash_stable_within_process():
     a = build_scene("FloorPlan210", 2).render(AgentState(1.5, 1.5, 180, 0), 32).rgb
     b = build_scene("FloorPlan210", 2).render(AgentState(1.5, 1.5, 180, 0), 32).rgb
     assert hashlib.sha256(a).hexdigest() == hashlib.sha256(b).hexdigest()
+
+
+def test_show_cli_builds_the_variant_and_renders_at_the_resolution(tmp_path, monkeypatch, capsys):
+    from matplotlib.axes import Axes
+
+    from affnav_sb3.world import show
+
+    built, sizes, titles = [], [], []
+
+    def build_spy(floorplan, variant):
+        built.append((floorplan, variant))
+        return build_scene(floorplan, variant)
+
+    def render_spy(self, state, resolution, **kwargs):
+        sizes.append(resolution)
+        return render(self, state, resolution, **kwargs)
+
+    def title_spy(self, label, *args, **kwargs):
+        titles.append(label)
+        return set_title(self, label, *args, **kwargs)
+
+    render, set_title = Scene.render, Axes.set_title
+    monkeypatch.setattr(show, "build_scene", build_spy)
+    monkeypatch.setattr(Scene, "render", render_spy)
+    monkeypatch.setattr(Axes, "set_title", title_spy)
+    show.main(["FloorPlan1", "--variant", "2", "--resolution", "16", "--out", str(tmp_path)])
+    assert built == [("FloorPlan1", 2)]  # not the default variant 0
+    assert titles[0].startswith("FloorPlan1_2 (")  # the map names the scene built
+    assert sizes == [16] * 8  # eight views of 16 px, not the default 128
+    assert "wrote" in capsys.readouterr().out and (tmp_path / "views.png").stat().st_size > 0
