@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -109,11 +110,18 @@ def _cli(dataset: Path, out: Path, *extra: str) -> list[str]:
     ]  # fmt: skip
 
 
+#: A tqdm bar's left part ("detector:  50%|"); the per-epoch log lines have no "%|".
+BAR = re.compile(r"\d+%\|")
+
+
 def test_a_killed_training_resumes_to_the_uninterrupted_weights(
-    tiny_dataset, tmp_path, monkeypatch
+    tiny_dataset, tmp_path, monkeypatch, capsys
 ):
     whole = tmp_path / "whole.pt"
-    train_detector.main(_cli(tiny_dataset, whole, "--epochs", "2", "--no-precompute"))
+    # This one run shows its bars (no --no-progress): the bar is there without the flag.
+    loud = [a for a in _cli(tiny_dataset, whole, "--epochs", "2") if a != "--no-progress"]
+    train_detector.main([*loud, "--no-precompute"])
+    assert BAR.search(capsys.readouterr().err)
     calls = {"n": 0}
     real = train_detector.evaluate
 
@@ -140,37 +148,84 @@ def test_a_killed_training_resumes_to_the_uninterrupted_weights(
     # (and, seeded, reach the same bytes, so the bytes alone cannot tell a resume).
     assert resumed["n"] == calls["n"] == 2
     assert not (tmp_path / "cut.pt.partial").exists()
+    assert not BAR.search(capsys.readouterr().err)  # the cut and resumed runs: --no-progress
+    # --no-precompute: no stored rows of either (conftest's detector.pt, trained without the
+    # flag, has its folder in the same dataset).
+    assert detections_dir(tiny_dataset, tiny_dataset / "detector.pt").is_dir()
+    assert not detections_dir(tiny_dataset, whole).exists()
+    assert not detections_dir(tiny_dataset, cut).exists()
     a, b = load_detector(whole).state_dict(), load_detector(cut).state_dict()
     assert all(th.equal(a[k], b[k]) for k in a)
     assert cut.read_bytes() == whole.read_bytes()  # so the SHA-256 that rows are keyed by, too
     report = json.loads(cut.with_suffix(".json").read_text())
     assert {"map50", "map", "per_type", "key_tool_recall50", "rows"} <= set(report)
     assert [h["epoch"] for h in report["history"]] == [1, 2]
+    # --train-frames 64 / --val-frames 32 over 4 train and 4 val scenes: 16 and 8 frames each
+    # (the defaults, 30000 / 3000, would take every train state and 750 of each val scene).
+    assert (report["train_frames"], report["val_frames"]) == (64, 32)
     assert cut.with_suffix(".png").stat().st_size > 10_000
+
+
+@pytest.fixture(scope="module")
+def base_detector(tiny_dataset, tmp_path_factory) -> Path:
+    """One detector of _cli's settings and the defaults (1 epoch) that the options change."""
+    base = tmp_path_factory.mktemp("detector") / "base.pt"
+    train_detector.main(_cli(tiny_dataset, base, "--epochs", "1", "--no-precompute"))
+    return base
 
 
 @pytest.mark.parametrize(
     "extra, same",
-    [(["--seed", "0"], True), (["--seed", "1"], False), (["--backbone", "ENCODER"], False)],
+    [
+        (["--seed", "0"], True),
+        (["--seed", "1"], False),
+        (["--backbone", "ENCODER"], False),
+        (["--batch-size", "32"], False),  # two steps over the 64 frames, not one of 64
+        (["--lr", "0.02"], False),  # ten times the default peak (0.002)
+    ],
 )
-def test_seed_and_backbone_shape_the_training(tiny_dataset, frozen_nets, tmp_path, extra, same):
+def test_seed_backbone_batch_size_and_lr_shape_the_training(
+    tiny_dataset, frozen_nets, base_detector, tmp_path, extra, same
+):
     from affnav_sb3.perception.detector import load_detector_checkpoint
     from affnav_sb3.perception.manipulation import checkpoint_sha256
 
-    base = tmp_path / "base.pt"
-    train_detector.main(_cli(tiny_dataset, base, "--epochs", "1", "--no-precompute"))
     other = tmp_path / "other.pt"
     extra = [str(frozen_nets["encoder"]) if a == "ENCODER" else a for a in extra]
     # _cli's --backbone none comes first: a later --backbone replaces it.
     train_detector.main(_cli(tiny_dataset, other, "--epochs", "1", "--no-precompute", *extra))
     # The weights, not the files: a checkpoint records its config, so the bytes of two runs
     # differ whenever a flag's value does, whatever the training did with it.
-    a, b = load_detector(base).state_dict(), load_detector(other).state_dict()
+    a, b = load_detector(base_detector).state_dict(), load_detector(other).state_dict()
     assert all(th.equal(a[k], b[k]) for k in a) is same
     config = load_detector_checkpoint(other)["metrics"]["config"]
-    backbone = checkpoint_sha256(frozen_nets["encoder"]) if "--backbone" in extra else None
-    seed = int(extra[1]) if extra[0] == "--seed" else 0
-    assert config["backbone_sha256"] == backbone and config["seed"] == seed
+    want = {"seed": 0, "batch_size": 64, "lr": 0.002, "backbone_sha256": None}  # the defaults
+    if extra[0] == "--backbone":
+        want["backbone_sha256"] = checkpoint_sha256(frozen_nets["encoder"])
+    else:
+        key = extra[0][2:].replace("-", "_")
+        want[key] = type(want[key])(extra[1])
+    assert {k: config[k] for k in want} == want
+
+
+def test_no_precompute_skips_storing_the_detections(tiny_dataset, tmp_path, monkeypatch):
+    """On a trained ``--out`` (no training), the command only stores its rows: the flag skips
+    that."""
+    import shutil
+
+    for name in ("detector.pt", "detector.pt.sha256"):
+        shutil.copy(tiny_dataset / name, tmp_path / name)
+    stored = []
+    # A spy: the real rows of this checkpoint are in the dataset already (conftest's).
+    monkeypatch.setattr(
+        train_detector, "write_detections", lambda d, ckpt, *a: stored.append(ckpt) or tmp_path
+    )
+    argv = ["--dataset", str(tiny_dataset), "--out", str(tmp_path / "detector.pt")]
+    argv += ["--no-progress", "--num-threads", "1"]
+    train_detector.main(argv)
+    assert stored == [tmp_path / "detector.pt"]
+    train_detector.main([*argv, "--no-precompute"])
+    assert stored == [tmp_path / "detector.pt"]  # not called again
 
 
 def _run_cli(args: list[str]) -> subprocess.CompletedProcess:
@@ -354,22 +409,34 @@ def test_a_trained_detector_refuses_other_training_options(tiny_dataset, tmp_pat
 
 
 @pytest.mark.parametrize("trained", [True, False], ids=["already trained", "trains"])
-def test_the_detector_cli_leaves_the_callers_thread_count(tiny_dataset, tmp_path, trained):
+def test_the_detector_cli_leaves_the_callers_thread_count(
+    tiny_dataset, tmp_path, monkeypatch, trained
+):
     """``train --detector auto`` runs the detector CLI in-process: its ``--num-threads`` must not
     become the run's (it once turned ``train --num-threads 1`` into 2 threads), whether it finds
-    the detector trained or trains it."""
+    the detector trained or trains it. Its training does run on ``--num-threads``."""
     import shutil
 
     out = tmp_path / "detector.pt"
     if trained:
         for name in ("detector.pt", "detector.pt.sha256"):
             shutil.copy(tiny_dataset / name, tmp_path / name)
+    threads, real = [], train_detector.train
+
+    def counted(*a, **k):
+        threads.append(th.get_num_threads())
+        return real(*a, **k)
+
+    monkeypatch.setattr(train_detector, "train", counted)
     before = th.get_num_threads()
-    th.set_num_threads(1)
+    # Three counts told apart: training on 2 (the default) or 3 (the caller's) would be an
+    # ignored --num-threads 1, and 1 after it the option's count kept. Nothing runs on the 3.
+    th.set_num_threads(3)
     try:
         argv = ["--dataset", str(tiny_dataset), "--out", str(out), "--no-precompute"]
-        train_detector.main([*argv, *TINY_DETECTOR, "--num-threads", "2"])
-        assert th.get_num_threads() == 1
+        train_detector.main([*argv, *TINY_DETECTOR, "--num-threads", "1"])
+        assert th.get_num_threads() == 3
+        assert threads == ([] if trained else [1])  # no training when trained
     finally:
         th.set_num_threads(before)
     report = json.loads((tmp_path / "detector.json").read_text())

@@ -8,6 +8,7 @@ the module stays within about two minutes on the 2-core machine.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -293,6 +294,12 @@ def test_the_checkpoint_is_the_same_bytes_from_a_dataset_at_another_path(tiny_da
     assert payload["metrics"]["dataset_manifest_sha256"] == sha256_file(
         tiny_dataset / "manifest.json"
     )
+    # The sizes asked for (the defaults: 3000 / 600 frames, 5 epochs, 32 a batch): 8 and 4
+    # frames, 2 each of the 4 train scenes and 1 of each val scene, and ceil(8 / 4) = 2 steps
+    # in the one epoch (one step of 32).
+    m = payload["metrics"]
+    assert (m["n_train"], m["n_val"], m["epochs"], len(m["history"])) == (8, 4, 1, 1)
+    assert len(m["step_losses"]) == 2
 
 
 def test_cli_encoder_freezes_the_classifiers_backbone(tiny_dataset, tmp_path):
@@ -315,3 +322,35 @@ def test_cli_encoder_freezes_the_classifiers_backbone(tiny_dataset, tmp_path):
     for k, v in clf.backbone.state_dict().items():
         assert th.equal(frozen.encoder.state_dict()[k], v), k
     assert not th.equal(trained.encoder.stem[0].weight, clf.backbone.stem[0].weight)
+
+
+#: A tqdm bar's left part ("interaction landscape:  50%|"); the per-epoch log lines have none.
+BAR = re.compile(r"\d+%\|")
+
+
+def test_cli_lr_and_seed_change_the_weights_and_quiet_hides_the_bars(
+    tiny_dataset, tmp_path, capsys
+):
+    from affnav_sb3.perception.train_landscape import main
+
+    def trained(name: str, *extra: str) -> tuple[dict, dict, str]:
+        # One train and one val frame, one step: well under a second a run.
+        small = ["--frames", "1", "--val-frames", "1", "--epochs", "1", "--batch-size", "1"]
+        main(["--dataset", str(tiny_dataset), "--out", str(tmp_path / name), *small, *extra])
+        payload = LS.load_landscape_checkpoint(tmp_path / name)
+        return payload["state_dict"], payload["metrics"], capsys.readouterr().err
+
+    quiet, quiet_m, quiet_err = trained("quiet.pt", "--quiet")
+    loud, _, loud_err = trained("loud.pt")
+    fast, _, _ = trained("lr.pt", "--quiet", "--lr", "0.05")  # 25 times the default 2e-3
+    other, other_m, _ = trained("seed.pt", "--quiet", "--seed", "1")
+    assert BAR.search(loud_err) and not BAR.search(quiet_err)
+    assert "landscape labels (train)" in loud_err  # the labelling bar too
+
+    def same(a: dict, b: dict) -> bool:
+        return all(th.equal(a[k], b[k]) for k in a)
+
+    # --quiet changes nothing else; --lr the one step's size; --seed the frame drawn (its scene's
+    # states are drawn by the seed) and the initialisation.
+    assert same(quiet, loud) and not same(quiet, fast) and not same(quiet, other)
+    assert (quiet_m["seed"], other_m["seed"]) == (0, 1)

@@ -408,9 +408,9 @@ def train_classifier(
     best_map, best_epoch, best_state = -math.inf, -1, None
     best_ap = np.full(n_d, np.nan)
     start = time.perf_counter()
-    bar = tqdm(total=total_steps, desc="manipulation classifier", disable=not progress)
-    # Without a terminal the bar is unseen: one line per epoch with the time left instead.
     what = "manipulation classifier" if task == "manipulation" else "generic encoder"
+    bar = tqdm(total=total_steps, desc=what, disable=not progress)
+    # Without a terminal the bar is unseen: one line per epoch with the time left instead.
     stages = ProgressLog(what, epochs, logging.getLogger(__name__))
     for epoch in range(epochs):
         model.train()
