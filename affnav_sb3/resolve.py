@@ -275,13 +275,10 @@ def extractor_setup(
     if ablation in ("objnav", "intexp") and rgb_branch != "encoder":
         raise UsageError(f"--extractor {extractor} reads the generic encoder; drop --rgb-branch")
     # Only the networks that a branch reads are trained and recorded.
-    read = [n in frozen_networks_read(extractor, rgb_branch) for n in ("classifier", "encoder")]
-    clf = (
-        resolve_frozen("classifier", classifier, dataset, progress)
-        if "classifier" in read
-        else None
-    )
-    enc = resolve_frozen("encoder", encoder, dataset, progress) if "encoder" in read else None
+    read = frozen_networks_read(extractor, rgb_branch)
+    uses_classifier, uses_encoder = "classifier" in read, "encoder" in read
+    clf = resolve_frozen("classifier", classifier, dataset, progress) if uses_classifier else None
+    enc = resolve_frozen("encoder", encoder, dataset, progress) if uses_encoder else None
     extra: dict = {}
     if ablation == "objnav":
         kwargs, extra = _objnav_kwargs(dataset, graph, enc, word_vectors)
@@ -317,10 +314,8 @@ def extractor_setup(
             **extra,
             "graph_sha256": graph.sha256,
             "word_vectors": str(word_vectors) if word_vectors else "shipped MiniLM table",
-            "classifier": _frozen_record(
-                classifier, ek.get("classifier_path"), "classifier" in read
-            ),
-            "encoder": _frozen_record(encoder, ek.get("encoder_path"), "encoder" in read),
+            "classifier": _frozen_record(classifier, ek.get("classifier_path"), uses_classifier),
+            "encoder": _frozen_record(encoder, ek.get("encoder_path"), uses_encoder),
         },
     }
     if ablation == "intexp":

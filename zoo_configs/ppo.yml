@@ -4,7 +4,7 @@
 # backward runs at a batch of 64 or more. The rest are SB3's and rl_zoo3's Atari PPO values
 # (lr 2.5e-4, GAE lambda 0.95, clip 0.2, gradient norm 0.5) with the paper's gamma and entropy
 # coefficient. Speed and curve on `bench`: benchmarks/README.md, "PPO at wide batches".
-AffNav/AffordanceNav-v0:
+AffNav/AffordanceNav-v0: &affnav
   n_envs: 64
   n_timesteps: !!float 1e6
   policy: MultiInputPolicy
@@ -17,3 +17,7 @@ AffNav/AffordanceNav-v0:
   ent_coef: 0.01
   vf_coef: 0.5
   clip_range: 0.2
+# The other registered ids are the same task (128-pixel frames, or frames rendered live):
+# the same settings.
+AffNav/AffordanceNav-128-v0: *affnav
+AffNav/AffordanceNavLive-v0: *affnav
