@@ -12,7 +12,6 @@ from affnav_sb3.dataset.affordances import Affordance, candidate_affordances, pa
 from affnav_sb3.dataset.mining import SceneMiner
 from affnav_sb3.planning import Planner
 from affnav_sb3.world.build import build_scene
-from affnav_sb3.world.floorplans import floorplan_names
 
 
 def _records(root):
@@ -150,11 +149,14 @@ def test_mined_places_reexecute(tiny_dataset):
     for rec in _records(tiny_dataset)[::3]:
         scene = build_scene(rec["floorplan"], rec["variant"])
         miner = SceneMiner(scene, planner)
-        miner.visible = [scene.visible_objects(x, z, static=True) for x, z in rec["positions"]]
         by_phrase = {a.phrase: a for a in miner.affordances}
         for phrase in rng.choice(sorted(rec["targets"]), size=4, replace=False):
             k = int(rng.choice(rec["targets"][phrase]))
-            tools = sorted(i for i in miner.visible[k] if scene.objects[i].kind.is_tool)
+            # Only the chosen place's view is rendered (the miner renders every place's), in the
+            # scene as the miner saw it: before any plan moved an object.
+            scene.restore(miner._initial)
+            seen = scene.visible_objects(*rec["positions"][k])
+            tools = sorted(i for i in seen if scene.objects[i].kind.is_tool)
             from affnav_sb3.dataset.mining import tool_facts
 
             miner._exec_cache.clear()
@@ -195,21 +197,18 @@ def test_toaster_fridge_and_sink_places_afford(tiny_dataset):
     assert all(checked.values()), checked
 
 
-def test_stove_without_pan_does_not_afford_heat_bread():
-    """Places that see a StoveBurner but no Pan, Pot, Toaster or Microwave are never targets."""
+def test_stove_without_pan_does_not_afford_heat_bread(tiny_dataset):
+    """Places that see a StoveBurner but no Pan, Pot, Toaster or Microwave are never targets (in
+    the mined kitchens, which have such places and targets of heat bread elsewhere)."""
     found = 0
-    for name in floorplan_names("Kitchen"):
-        scene = build_scene(name, 0)
-        miner = SceneMiner(scene, Planner(), affordances=[Affordance("Heat", "Bread")])
-        targets = miner.mine().get(Affordance("Heat", "Bread"), [])
-        for k, seen in enumerate(miner.visible):
-            types = {scene.objects[i].type for i in seen}
+    for rec in (_index(r) for r in _records(tiny_dataset) if r["room_type"] == "Kitchen"):
+        targets = rec["targets"]["heat bread"]
+        assert targets, rec["scene"]
+        for k in range(len(rec["positions"])):
+            types = _types_at(rec, k)
             if "StoveBurner" in types and not types & {"Pan", "Pot", "Toaster", "Microwave"}:
                 found += 1
                 assert k not in targets
-        scene.close()
-        if found:
-            break
     assert found > 0
 
 
@@ -219,7 +218,7 @@ def test_ray_runs_the_same_per_scene_task():
 
     from affnav_sb3.collect import _run, mine_scene
 
-    task = ("FloorPlan401", 0, "train")
+    task = ("FloorPlan421", 0, "val")  # tiny's smallest scene
     try:
         (via_ray,) = list(_run([task], 1, "local"))
     finally:

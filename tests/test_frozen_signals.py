@@ -37,9 +37,8 @@ def test_roc_auc_bounds_and_degenerate_labels():
     assert np.isnan(frozen_signals.roc_auc(np.arange(3.0), np.ones(3, bool)))
 
 
-@pytest.mark.parametrize("split", ["test", "val"])
 def test_script_scores_every_state_of_the_split_for_each_manipulation(
-    split, tiny_dataset, frozen_nets, tmp_path
+    tiny_dataset, frozen_nets, tmp_path
 ):
     from affnav_sb3.dataset.folder import Dataset
     from affnav_sb3.dataset.landscape_labels import load_scene_frames
@@ -49,9 +48,10 @@ def test_script_scores_every_state_of_the_split_for_each_manipulation(
 
     save_landscape(LandscapeUNet(), tmp_path / "landscape.pt")
     out = tmp_path / "auc.json"
+    split = "test"  # the default
     frozen_signals.main(
         ["--dataset", str(tiny_dataset), "--landscape", str(tmp_path / "landscape.pt")]
-        + ["--classifier", str(frozen_nets["classifier"]), "--out", str(out), "--split", split]
+        + ["--classifier", str(frozen_nets["classifier"]), "--out", str(out)]
     )
     assert json.loads(out.read_text())["split"] == split
     auc = json.loads(out.read_text())["auc"]
@@ -91,3 +91,37 @@ def test_script_scores_every_state_of_the_split_for_each_manipulation(
         want = frozen_signals.roc_auc(np.concatenate(scores), np.concatenate(labels))
         assert row["classifier"] == pytest.approx(want, abs=1e-9), m
         assert 0 <= row["landscape/put"] <= 1
+
+
+def test_split_flag_scores_that_splits_scenes_only(
+    tiny_dataset, frozen_nets, tmp_path, monkeypatch
+):
+    """``--split val`` scores the val scenes, each once, and nothing else (the scores themselves
+    are the test above's; here a spy stands in for the networks, which the flag does not touch)."""
+    from affnav_sb3.dataset.folder import Dataset
+    from affnav_sb3.perception.landscape import LandscapeUNet, save_landscape
+
+    scored = []
+
+    def spy(dataset, scene, name, landscape, classifier):
+        scored.append(name)
+        n = 4 * len(scene["positions"])
+        labels = {m: np.arange(n) % 2 == 0 for m, _ in scene["affordance_pairs"].values()}
+        scores = {f"landscape/{c}": np.zeros(n) for c in frozen_signals.INTERACTIONS}
+        return scores | {f"classifier/{m}": np.zeros(n) for m in labels}, labels
+
+    monkeypatch.setattr(frozen_signals, "scene_scores", spy)
+    save_landscape(LandscapeUNet(), tmp_path / "landscape.pt")
+    out = tmp_path / "auc.json"
+    frozen_signals.main(
+        ["--dataset", str(tiny_dataset), "--landscape", str(tmp_path / "landscape.pt")]
+        + ["--classifier", str(frozen_nets["classifier"]), "--out", str(out), "--split", "val"]
+    )
+    data = Dataset.load(tiny_dataset)
+    val = [n for n in data.manifest["scenes"] if data.scenes[n]["split"] == "val"]
+    assert val and scored == val
+    result = json.loads(out.read_text())
+    assert result["split"] == "val"
+    assert set(result["auc"]) == {
+        m for n in val for m, _ in data.scenes[n]["affordance_pairs"].values()
+    }
