@@ -326,7 +326,9 @@ def test_affnav_cache_moves_the_frame_cache_out_of_the_dataset(tiny_dataset, tmp
     from affnav_sb3.dataset.store import cache_root
 
     plain = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, split="val").unwrapped
-    scene = plain.scene_names[0]
+    # The smallest val scene with episodes: the moved cache renders it again.
+    positions = {n: len(s["positions"]) for n, s in Dataset.load(tiny_dataset).scenes.items()}
+    scene = min({e["scene"] for e in plain.episodes}, key=positions.__getitem__)
     k = next(i for i, e in enumerate(plain.episodes) if e["scene"] == scene)
     a, _ = plain.reset(options={"episode_id": k})  # its frames go to the dataset folder
     before = sorted((tiny_dataset / "frames").glob("*"))
