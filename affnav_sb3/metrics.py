@@ -158,9 +158,7 @@ def summarize(records: Iterable[Record]) -> dict[str, Any]:
 
 def _row(record: Record) -> _Row:
     d = asdict(record) if isinstance(record, EpisodeRecord) else record
-    name = str(d["manipulation"]).capitalize()  # "heat" and "Heat" are the same manipulation
-    if name not in MANIPULATIONS:
-        raise ValueError(f"unknown manipulation {d['manipulation']!r}; expected {MANIPULATIONS}")
+    name = _row_manipulation(d)
     s, p, length = bool(d["success"]), int(d["path_length"]), int(d["shortest_path_length"])
     return _Row(name, float(s), spl(s, p, length), length)
 
@@ -522,7 +520,8 @@ def compare(
     :param key: ``success`` or ``spl``.
     :param average: ``episode`` or ``macro``.
     :param seed: seeds the Monte Carlo flips and the bootstrap.
-    :raises ValueError: when the runs share no episode, or on an unknown ``average``.
+    :raises ValueError: when the runs share no episode, on an unknown ``average``, or on a
+        record whose manipulation is not one of :data:`MANIPULATIONS`.
     """
     if average not in ("episode", "macro"):
         raise ValueError(f"unknown average {average!r}; valid: episode, macro")
@@ -573,7 +572,13 @@ def compare(
 
 
 def _row_manipulation(record: Mapping) -> str:
-    return str(record.get("manipulation", "")).capitalize()
+    """The record's manipulation, one of :data:`MANIPULATIONS` ("heat" and "Heat" are one)."""
+    name = str(record.get("manipulation")).capitalize()
+    if name not in MANIPULATIONS:
+        raise ValueError(
+            f"unknown manipulation {record.get('manipulation')!r}; expected {MANIPULATIONS}"
+        )
+    return name
 
 
 def _bootstrap_ci(

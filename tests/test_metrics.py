@@ -103,8 +103,16 @@ def test_per_manipulation_grouping_and_average() -> None:
 
 
 def test_unknown_manipulation_is_an_error() -> None:
+    from affnav_sb3.metrics import compare
+
     with pytest.raises(ValueError, match="Slice"):
         summarize([rec(True, 3, 3, "Slice")])
+    # compare refuses it too, naming the valid ones, where it once made "Slice" a sixth group.
+    runs = [[{"episode_id": 0, "manipulation": "Slice", "success": 1.0, "spl": 1.0}]]
+    with pytest.raises(ValueError, match=r"unknown manipulation 'Slice'; expected .*'Heat'"):
+        compare(runs, runs, average="macro")
+    heat = [[{**runs[0][0], "manipulation": "heat"}]]
+    assert compare(heat, heat).diff == 0.0  # the lower-case name is the same manipulation
 
 
 def test_empty_summary() -> None:
