@@ -9,7 +9,7 @@ import pytest
 from affnav_sb3.collect import UsageError, collect, preset_scenes
 from affnav_sb3.dataset import store
 from affnav_sb3.dataset.affordances import Affordance, candidate_affordances, parse_affordance
-from affnav_sb3.dataset.mining import SceneMiner
+from affnav_sb3.dataset.mining import SceneMiner, tool_facts
 from affnav_sb3.planning import Planner
 from affnav_sb3.world.build import build_scene
 
@@ -157,8 +157,6 @@ def test_mined_places_reexecute(tiny_dataset):
             scene.restore(miner._initial)
             seen = scene.visible_objects(*rec["positions"][k])
             tools = sorted(i for i in seen if scene.objects[i].kind.is_tool)
-            from affnav_sb3.dataset.mining import tool_facts
-
             miner._exec_cache.clear()
             ok, _ = miner._afford(
                 by_phrase[phrase],
