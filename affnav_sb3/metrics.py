@@ -521,7 +521,8 @@ def compare(
     :param average: ``episode`` or ``macro``.
     :param seed: seeds the Monte Carlo flips and the bootstrap.
     :raises ValueError: when the runs share no episode, on an unknown ``average``, or on a
-        record whose manipulation is not one of :data:`MANIPULATIONS`.
+        record whose manipulation is not one of :data:`MANIPULATIONS` (or, for the macro mean,
+        that has none).
     """
     if average not in ("episode", "macro"):
         raise ValueError(f"unknown average {average!r}; valid: episode, macro")
@@ -537,7 +538,7 @@ def compare(
     x = np.array([[float(t[k][key]) for k in ids] for t in tables])  # runs x episodes
     xa, xb = x[: len(a)], x[len(a) :]
     meta = tables[0]
-    manip = [_row_manipulation(meta[k]) for k in ids]
+    manip = [_row_manipulation(meta[k], required=average == "macro") for k in ids]
     names = sorted(set(manip))
     m_idx = np.array([names.index(m) for m in manip])
     counts = np.bincount(m_idx, minlength=len(names)).astype(float)
@@ -571,13 +572,18 @@ def compare(
     )
 
 
-def _row_manipulation(record: Mapping) -> str:
-    """The record's manipulation, one of :data:`MANIPULATIONS` ("heat" and "Heat" are one)."""
-    name = str(record.get("manipulation")).capitalize()
+def _row_manipulation(record: Mapping, required: bool = True) -> str:
+    """The record's manipulation, one of :data:`MANIPULATIONS` ("heat" and "Heat" are one).
+
+    :param required: refuse a record without one; otherwise it is ``""`` (a per-episode mean
+        needs no manipulation).
+    """
+    value = record.get("manipulation")
+    if value is None and not required:
+        return ""
+    name = str(value).capitalize()
     if name not in MANIPULATIONS:
-        raise ValueError(
-            f"unknown manipulation {record.get('manipulation')!r}; expected {MANIPULATIONS}"
-        )
+        raise ValueError(f"unknown manipulation {value!r}; expected {MANIPULATIONS}")
     return name
 
 

@@ -113,6 +113,11 @@ def test_unknown_manipulation_is_an_error() -> None:
         compare(runs, runs, average="macro")
     heat = [[{**runs[0][0], "manipulation": "heat"}]]
     assert compare(heat, heat).diff == 0.0  # the lower-case name is the same manipulation
+    # The macro mean needs each record's manipulation; the per-episode one does not.
+    bare = [[{"episode_id": 0, "success": 1.0, "spl": 1.0}]]
+    with pytest.raises(ValueError, match="unknown manipulation None"):
+        compare(bare, bare, average="macro")
+    assert compare(bare, bare, average="episode").diff == 0.0
 
 
 def test_empty_summary() -> None:
