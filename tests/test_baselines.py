@@ -44,8 +44,9 @@ SMALL: dict[str, dict[str, Any]] = {
     "intexp": dict(landscape_dim=12, landscape_width=WIDTH, **COMMON),
 }
 KINDS = list(SMALL)
-#: A2C steps (lr 3e-3) after which each baseline has learned the toy task below (measured).
-LEARN_STEPS, LEARN_RATE = {"objnav": 1024, "intexp": 2048}, 3e-3
+#: A2C steps (lr 3e-3) after which each baseline has learned the toy task below, measured on an
+#: AMD EPYC: a Done preference of 0.55 for objnav and 0.87 for intexp (0.23 at 2048 steps).
+LEARN_STEPS, LEARN_RATE = {"objnav": 1024, "intexp": 4096}, 3e-3
 
 
 def make_graph() -> OMGraph:
@@ -228,6 +229,11 @@ def test_extractors_share_the_generic_encoder_table(tmp_path: Path) -> None:
     assert intexp.network_key("encoder") == untrained.network_key("encoder")
 
 
+#: The toy env's frames: a fixed pool, so that the frozen networks' exact output cache answers
+#: after the first sight of each (the task pays on the affordance entry, never on the pixels).
+FRAMES = np.random.default_rng(7).integers(0, 256, (256, 3, SIZE, SIZE), dtype=np.uint8)
+
+
 class ContractEnv(gym.Env):
     """The AffNav observation contract. Done pays only for manipulation 0 (the affordance
     entry, which every baseline reads), so a policy that learns says Done more often there."""
@@ -241,7 +247,7 @@ class ContractEnv(gym.Env):
         if self.np_random.random() < 0.5:
             det[0] = (0.9, 0.1, 0.1, 0.5, 0.4)
         return {
-            "rgb": self.np_random.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8),
+            "rgb": FRAMES[self.np_random.integers(len(FRAMES))],
             "affordance": np.array([self.np_random.integers(2) * 3, 0]),  # Heat or Put
             "detections": det,
             FRAME_KEY: np.array([self.np_random.integers(N_FRAMES)], np.float32),

@@ -66,6 +66,11 @@ def contract_space(
     )
 
 
+#: The toy env's frames: a fixed pool, so that the frozen networks' exact output cache answers
+#: after the first sight of each (the task pays on the detections, never on the pixels).
+FRAMES = np.random.default_rng(7).integers(0, 256, (256, 3, SIZE, SIZE), dtype=np.uint8)
+
+
 class ContractEnv(gym.Env):
     """A tiny env with the AffNav observation contract: reward for Done when tool 0 is seen."""
 
@@ -81,7 +86,7 @@ class ContractEnv(gym.Env):
         if self.np_random.random() < 0.5:
             x1, y1 = self.np_random.uniform(0, 0.5, 2)
             det[0] = (self.np_random.uniform(0.5, 1), x1, y1, x1 + 0.4, y1 + 0.3)
-        rgb = self.np_random.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8)
+        rgb = FRAMES[self.np_random.integers(len(FRAMES))]
         aff = np.array([self.np_random.integers(5), self.np_random.integers(N_TARGETS)])
         return {"rgb": rgb, "affordance": aff, "detections": det}
 
@@ -460,8 +465,9 @@ def test_a2c_learns_saves_and_reloads_in_a_fresh_process(graph: OMGraph, tmp_pat
     # The toy task pays for Done only when tool 0 is detected: a policy that learns it says
     # Done far more often when the tool node is lit. Untrained, the two are equal.
     assert abs(done_preference(model)) < 0.02
-    # 8192 steps: at 4096 the preference was 0.13 on an AMD EPYC and above 0.25 on an Intel Xeon
-    # (float sums in another order steer a short RL run elsewhere); at 8192 it is 0.76 here.
+    # 8192 steps: with random frames, at 4096 the preference was 0.13 on an AMD EPYC and above 0.25
+    # on an Intel Xeon (float sums in another order steer a short RL run elsewhere). With the
+    # pooled frames it is 0.42 at 4096 and 0.84 at 8192 on the AMD EPYC.
     model.learn(8192)
     assert done_preference(model) > 0.25
     space = model.observation_space
