@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch as th
 
 spec = importlib.util.spec_from_file_location(
     "frozen_signals", Path(__file__).parents[1] / "scripts" / "frozen_signals.py"
@@ -38,15 +39,26 @@ def test_roc_auc_bounds_and_degenerate_labels():
 
 
 def test_script_scores_every_state_of_the_split_for_each_manipulation(
-    tiny_dataset, frozen_nets, tmp_path
+    tiny_dataset, frozen_nets, tmp_path, monkeypatch
 ):
     from affnav_sb3.dataset.folder import Dataset
-    from affnav_sb3.dataset.landscape_labels import load_scene_frames
+    from affnav_sb3.dataset.landscape_labels import INTERACTIONS, load_scene_frames
     from affnav_sb3.perception.landscape import LandscapeUNet, save_landscape
     from affnav_sb3.perception.manipulation import load_classifier, predict_scores
     from affnav_sb3.planning.problem import MANIPULATIONS
 
     save_landscape(LandscapeUNet(), tmp_path / "landscape.pt")
+    # The landscape's maps as the script computed them, with the frames it passed (one call per
+    # scene, in manifest order): a second pass of the UNet would double the test's time.
+    maps_seen = []
+    real = frozen_signals.predict_landscape
+
+    def recording(net, frames):
+        maps = real(net, frames)
+        maps_seen.append((np.array(frames), maps.numpy()))
+        return maps
+
+    monkeypatch.setattr(frozen_signals, "predict_landscape", recording)
     out = tmp_path / "auc.json"
     split = "test"  # the default
     frozen_signals.main(
@@ -56,16 +68,22 @@ def test_script_scores_every_state_of_the_split_for_each_manipulation(
     assert json.loads(out.read_text())["split"] == split
     auc = json.loads(out.read_text())["auc"]
     data = Dataset.load(tiny_dataset)
-    test = {n: s for n, s in data.scenes.items() if s["split"] == split}
+    test = {n: data.scenes[n] for n in data.manifest["scenes"] if data.scenes[n]["split"] == split}
     assert test  # the tiny dataset has scenes of both splits
     assert set(auc) == {man for s in test.values() for man, _ in s["affordance_pairs"].values()}
     classifier = load_classifier(frozen_nets["classifier"])
-    p_of = {}  # the classifier's P of each test scene's level states, position-major
-    for n, s in test.items():
+    assert len(maps_seen) == len(test)
+    p_of, peak_of = {}, {}  # each test scene's level states, position-major
+    for (n, s), (frames, maps) in zip(test.items(), maps_seen, strict=True):
         rgb, _ = load_scene_frames(tiny_dataset, n)
         positions = np.arange(len(s["positions"]))
         level = (positions[:, None] * 4 + np.arange(4)) * 3 + 1  # horizon 0 of (-30, 0, 30)
-        p_of[n] = predict_scores(classifier, np.ascontiguousarray(rgb[level.ravel()]))
+        assert np.array_equal(frames, rgb[level.ravel()]), n
+        p_of[n] = predict_scores(classifier, frames)
+        # A channel's score is its highest mean over a 16 x 16 grid of blocks (torch's own pool:
+        # the untrained UNet's near-ties would rank another float summation order differently).
+        pooled = th.nn.functional.adaptive_avg_pool2d(th.from_numpy(maps), 16)
+        peak_of[n] = pooled.amax(dim=(2, 3)).numpy()
     for m, row in auc.items():
         # By hand: a scene's positions are its targets of m's affordances; each position is 4
         # level states (one per rotation), position-major in the frame cache.
@@ -84,13 +102,21 @@ def test_script_scores_every_state_of_the_split_for_each_manipulation(
         assert row["target_share"] == pytest.approx(sum(map(len, places.values())) / n_pos)
         assert 0 < row["target_share"] < 1
         # The classifier's column is its P_m over exactly those states and labels.
-        scores, labels = [], []
-        for n, p in places.items():
-            scores.append(p_of[n][:, MANIPULATIONS.index(m)])
-            labels.append(np.repeat(np.isin(np.arange(len(test[n]["positions"])), sorted(p)), 4))
-        want = frozen_signals.roc_auc(np.concatenate(scores), np.concatenate(labels))
+        labels = np.concatenate(
+            [
+                np.repeat(np.isin(np.arange(len(test[n]["positions"])), sorted(p)), 4)
+                for n, p in places.items()
+            ]
+        )
+        # The classifier's column is its P_m over exactly those states and labels...
+        scores = np.concatenate([p_of[n][:, MANIPULATIONS.index(m)] for n in places])
+        want = frozen_signals.roc_auc(scores, labels)
         assert row["classifier"] == pytest.approx(want, abs=1e-9), m
-        assert 0 <= row["landscape/put"] <= 1
+        # ...and each landscape column is its own channel's peak over the same states.
+        for i, channel in enumerate(INTERACTIONS):
+            peaks = np.concatenate([peak_of[n][:, i] for n in places])
+            want = frozen_signals.roc_auc(peaks, labels)
+            assert row[f"landscape/{channel}"] == pytest.approx(want, abs=1e-9), (m, channel)
 
 
 def test_split_flag_scores_that_splits_scenes_only(
