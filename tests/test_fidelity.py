@@ -247,15 +247,28 @@ def test_calibrated_probabilities_reach_the_trained_model(tiny_dataset, frozen_n
 
 
 def test_a_config_from_before_the_options_still_resumes(tiny_dataset, tmp_path) -> None:
-    from affnav_sb3.spec import RunSpec, stored_spec
+    from dataclasses import replace
 
-    spec = make_spec("a2c", dataset=str(tiny_dataset)).to_dict()
+    from affnav_sb3.models import dataset_identity
+    from affnav_sb3.spec import RunSpec, stored_spec
+    from affnav_sb3.train import check_resume
+
+    given = make_spec("a2c", dataset=str(tiny_dataset))
+    spec = given.to_dict()
     for key in ("adjacency", "branch_norm", "probabilities", "stop_when_flat"):
         del spec[key]
-    (tmp_path / "config.yml").write_text(yaml.safe_dump({"spec": spec}))
-    old = stored_spec(tmp_path / "config.yml")
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "model_64_steps.zip").write_bytes(b"")
+    ident = dataset_identity(tiny_dataset)
+    (run / "config.yml").write_text(yaml.safe_dump({"spec": spec, **ident}))
+    old = stored_spec(run / "config.yml")
     assert isinstance(old, RunSpec) and old.adjacency == "binary" and old.stop_when_flat == 0.0
     assert old.branch_norm is False and old.probabilities == "raw"  # the paper's, as made then
+    # The same command resumes it; an option the run was not made with is refused.
+    assert check_resume(run, given).name == "model_64_steps.zip"
+    with pytest.raises(UsageError, match="--branch-norm False; pass that, not --branch-norm True"):
+        check_resume(run, replace(given, branch_norm=True))
 
 
 def test_a_flat_run_stops_before_its_budget(tiny_dataset, tmp_path) -> None:
