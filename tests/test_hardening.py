@@ -26,8 +26,12 @@ def _copy(dataset: Path, to: Path) -> Path:
     return to
 
 
-def _snapshot(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+def _snapshot(root: Path) -> dict[str, bytes | None]:
+    """Every file's bytes and every folder (``None``) under ``root``: an empty folder that a
+    refused command created is a change too."""
+    return {
+        str(p.relative_to(root)): p.read_bytes() if p.is_file() else None for p in root.rglob("*")
+    }
 
 
 def _run(module: str, args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
