@@ -86,11 +86,27 @@ def test_normalized_adjacency_by_hand() -> None:
     np.testing.assert_allclose(b_hat, b_hat.T)
 
 
-def test_save_load_roundtrip_is_atomic_and_exact(tmp_path: Path) -> None:
+def test_save_load_roundtrip_is_atomic_and_exact(tmp_path: Path, monkeypatch) -> None:
     g = random_graph()
     g.meta["dataset"] = "unit-test"
     path = g.save(tmp_path / "sub" / "graph.json")
     assert sorted(p.name for p in path.parent.iterdir()) == ["graph.json"]  # no temp files left
+    # A save that dies half-way (a full disk) leaves the last good graph, and no temp file.
+    first = path.read_bytes()
+
+    def half_then_fail(self: Path, text: str, *args, **kwargs) -> None:
+        with open(self, "w", encoding="utf-8") as f:
+            f.write(text[: len(text) // 2])
+        raise OSError("disk full")
+
+    with monkeypatch.context() as m:
+        m.setattr(Path, "write_text", half_then_fail)
+        other = random_graph()
+        other.meta["dataset"] = "another"
+        with pytest.raises(OSError, match="disk full"):
+            other.save(path)
+    assert path.read_bytes() == first
+    assert sorted(p.name for p in path.parent.iterdir()) == ["graph.json"]
     loaded = OMGraph.load(path)
     assert loaded == g
     np.testing.assert_array_equal(loaded.normalized_adjacency(), g.normalized_adjacency())
