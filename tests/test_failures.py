@@ -73,17 +73,33 @@ def test_shares_count_each_outcome() -> None:
     assert shares(_records())["Heat"]["n"] == 0
 
 
-def test_cli_writes_the_chart_and_the_map(tiny_dataset, tmp_path, capsys) -> None:
+def test_cli_writes_the_chart_and_the_map(tiny_dataset, tmp_path, capsys, monkeypatch) -> None:
+    from affnav_sb3 import failures
     from affnav_sb3.evaluate import evaluate
 
+    titles, real = {}, failures.save_figure
+
+    def recording(fig, out, **kwargs):  # each figure's panel titles, then the real save
+        titles[Path(out).name] = [ax.get_title() for ax in fig.axes if ax.get_title()]
+        real(fig, out, **kwargs)
+
+    monkeypatch.setattr(failures, "save_figure", recording)
     res = evaluate("random", "test", tiny_dataset, None, None, 0, 0, False, 4)
     path = tmp_path / "results.json"
     path.write_text(json.dumps({"records": res["records"]}))
     manip = next(m for m in MANIPULATIONS if any(r["manipulation"] == m for r in res["records"]))
+    assert {r["manipulation"] for r in res["records"]} != {manip}  # the map must choose
     out, map_out = tmp_path / "stops.png", tmp_path / "map.png"
     argv = [str(path), "--out", str(out), "--map", manip, "--dataset", str(tiny_dataset)]
     main([*argv, "--map-out", str(map_out)])
     assert out.stat().st_size > 0 and map_out.stat().st_size > 0
+    # The map has a panel per scene of --map's episodes, and counts only those episodes.
+    mine = [r for r in res["records"] if r["manipulation"] == manip]
+    assert titles["map.png"] == [
+        f"{s}: {sum(r['success'] for r in mine if r['scene'] == s)}/"
+        f"{sum(r['scene'] == s for r in mine)} solved"
+        for s in sorted({r["scene"] for r in mine})
+    ]
     printed = json.loads(capsys.readouterr().out.rsplit("wrote", 1)[0])
     n = sum(r["manipulation"] == manip for r in res["records"])
     assert printed[tmp_path.name][manip]["n"] == n
