@@ -25,6 +25,8 @@ from affnav_sb3.evaluate import main
 )
 def test_bad_input_is_one_line(flags, message, tmp_path) -> None:
     flags = [str(tmp_path / "out") if f == "OUT" else f for f in flags]
+    if flags[:2] != ["--video", "2"]:  # every other case asks for an output folder too
+        flags += ["--out", str(tmp_path / "out")]
     with pytest.raises(SystemExit) as e:
         main(["--agent", "random", "--dataset", str(tmp_path / "none"), *flags])
     assert str(e.value).startswith(f"error: {message}") and "\n" not in str(e.value)
