@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 import warnings
 
@@ -187,9 +188,14 @@ def test_fuzz_random_actions_stay_reachable(tiny_dataset):
 
 def test_render_side_by_side(tiny_dataset):
     env = gym.make("AffNav/AffordanceNav-v0", dataset=tiny_dataset, render_mode="rgb_array")
-    env.reset(seed=0)
+    obs, _ = env.reset(seed=0)
     img = env.render()
     assert img.ndim == 3 and img.shape[2] == 3 and img.shape[1] > img.shape[0]
+    # The left part is the agent's view, upscaled by a whole factor to the map's height.
+    view = obs["rgb"].transpose(1, 2, 0)
+    scale = img.shape[0] // view.shape[0]
+    upscaled = np.kron(view, np.ones((scale, scale, 1), np.uint8))
+    assert np.array_equal(img[: len(upscaled), : upscaled.shape[1]], upscaled)
 
 
 def test_detector_noise_and_extra_keys(tiny_dataset):
@@ -273,7 +279,14 @@ def test_evaluate_command_writes_results_tables_and_video(tiny_dataset, tmp_path
             "1",
         ]
     )
-    assert (tmp_path / "results.json").is_file() and (tmp_path / "episode_000.gif").is_file()
+    assert (tmp_path / "results.json").is_file()
+    # The GIF is the first episode walked: a frame per step (Pillow merges identical ones), each
+    # the view beside the map.
+    from PIL import Image
+
+    first = json.loads((tmp_path / "results.json").read_text())["episodes"][0]
+    gif = Image.open(tmp_path / "episode_000.gif")
+    assert 1 < gif.n_frames <= first["path_length"] + 1 and gif.width > gif.height
     tables = (tmp_path / "tables.md").read_text()
     assert "L≥5" in tables and "Heat" in tables and "100.0" in tables
     with pytest.raises(SystemExit, match="valid agents: random, oracle, forward"):
