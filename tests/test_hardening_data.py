@@ -547,7 +547,9 @@ def test_progress_log_lines_have_the_time_left(caplog, monkeypatch) -> None:
 
 
 @pytest.mark.parametrize("terminal", [True, False])
-def test_the_frame_caches_per_frame_bar_shows_only_on_a_terminal(terminal, monkeypatch, tmp_path):
+def test_the_frame_caches_per_frame_bar_defaults_to_whether_stderr_is_a_terminal(
+    terminal, monkeypatch, tmp_path
+):
     from affnav_sb3.dataset import frames
 
     monkeypatch.setattr(frames, "stderr_is_terminal", lambda: terminal)

@@ -1,6 +1,6 @@
 """Each of ``train``'s run options changes what it says, and nothing else: one tiny run per
-flag, probed for its train env, its evaluation's actions, its TensorBoard folder and its
-logged updates, against the same run without the flag. The options that act before training
+flag, probed for its train env, whether its evaluation acts greedily, its TensorBoard folder and
+its logged updates, against the same run without the flag. The options that act before training
 (the env, its kwargs, the YAML file, threads, device, the landscape) are probed on the built
 model, and the run stops there."""
 
@@ -90,6 +90,7 @@ BUILT = {
     "learning_rate": 1e-4,  # the shipped a2c.yml
     "threads": 1,  # ARGS's --num-threads
     "device": "cpu",  # --device's default, as given to the algorithm
+    "model_device": "cpu",  # where the built model's weights are
 }
 
 
@@ -131,6 +132,7 @@ def _built(
         "backend": type(env.envs[0].unwrapped.backend).__name__,
         "max_steps": {e.unwrapped.max_steps for e in env.envs},
         "learning_rate": model.policy.optimizer.param_groups[0]["lr"],
+        "model_device": model.device.type,
     }
     env.close()
     return built, model
