@@ -380,7 +380,7 @@ def test_plan_is_the_same_in_every_process():
     assert len(outputs) == 1, outputs
 
 
-def test_domain_is_package_data():
+def test_domain_read_as_a_package_resource_defines_every_action():
     text = domain_text()
     for action in (
         "pickup",
