@@ -406,7 +406,9 @@ def resume_spec(run: Path, given: RunSpec, defaults: RunSpec | None = None) -> R
     equal to its value in ``defaults`` (the spec that no flag gives) is taken from the run's
     stored spec instead, so that ``train --resume`` needs no flag repeated; the fields that were
     passed are then compared by :func:`check_resume` (a flag passed with its default value
-    counts as not passed). With ``defaults`` None, ``given`` as is.
+    counts as not passed). The resumable fields fall back too: a 5M-step run resumed without
+    ``-n`` keeps its budget (the YAML's 1M would end it as finished), and its stop rule.
+    With ``defaults`` None, ``given`` as is.
 
     :param run: the run folder.
     :param given: the spec of the command line.
@@ -418,8 +420,7 @@ def resume_spec(run: Path, given: RunSpec, defaults: RunSpec | None = None) -> R
     unset = {
         f.name: getattr(stored, f.name)
         for f in dataclasses.fields(RunSpec)
-        if f.name not in (*RESUMABLE, "dataset")
-        and getattr(given, f.name) == getattr(defaults, f.name)
+        if f.name != "dataset" and getattr(given, f.name) == getattr(defaults, f.name)
     }
     return dataclasses.replace(given, **unset)
 

@@ -223,6 +223,19 @@ def test_resume_needs_no_flag_repeated(tiny_dataset, tmp_path: Path) -> None:
         check_resume(run, given)
 
 
+def test_resume_without_flags_keeps_the_runs_budget_and_stop_rule(tiny_dataset, tmp_path) -> None:
+    # Not the defaults (1M steps from a2c.yml, no stop rule): a long run resumed with a bare
+    # command would otherwise stop at once as finished, or train past its flat curve.
+    started = ["-n", "5000000", "--stop-when-flat", "1", "--keep-checkpoints", "3"]
+    stored = _cli(*started, "--num-threads", "2", "--dataset", str(tiny_dataset))
+    run = _stored_run(tmp_path, stored, tiny_dataset)
+    assert resume_spec(run, _cli("--dataset", str(tiny_dataset)), _cli()) == stored
+    # A flag passed is what the resumed stretch uses.
+    given = _cli("-n", "6000000", "--stop-when-flat", "0.5", "--dataset", str(tiny_dataset))
+    spec = resume_spec(run, given, _cli())
+    assert (spec.n_timesteps, spec.stop_when_flat, spec.keep_checkpoints) == (6_000_000, 0.5, 3)
+
+
 def test_resume_accepts_a_longer_budget_another_stop_rule_and_a_moved_dataset(
     tiny_dataset, tmp_path
 ) -> None:
