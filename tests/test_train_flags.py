@@ -91,6 +91,7 @@ BUILT = {
     "threads": 1,  # ARGS's --num-threads
     "device": "cpu",  # --device's default, as given to the algorithm
     "model_device": "cpu",  # where the built model's weights are
+    "seed": 0,  # --seed's default, as given to the algorithm (SB3 seeds the envs with it)
 }
 
 
@@ -108,7 +109,7 @@ def _built(
 
     def algo_class(name):
         cls = real_algo(name)
-        return lambda *a, **kw: seen.update(device=kw["device"]) or cls(*a, **kw)
+        return lambda *a, **kw: seen.update(device=kw["device"], seed=kw["seed"]) or cls(*a, **kw)
 
     def build_model(spec, env, *a):
         # Inside train.run, which sets the run's torch threads and restores them after.
@@ -146,6 +147,7 @@ def _built(
         (["--env-kwargs", "max_steps:2"], {"max_steps": {2}}),
         (["-conf", "CONF"], {"learning_rate": 0.005}),
         (["--num-threads", "2"], {"threads": 2}),
+        (["--seed", "1"], {"seed": 1}),
         # A CPU machine: "auto" picks the CPU too, so what the flag changes is what SB3 is given.
         (["--device", "auto"], {"device": "auto"}),
     ],
