@@ -82,12 +82,23 @@ class ModelAgent:
 
 
 def run_episodes(
-    agent, env, n: int, video: int = 0, out: Path | None = None, progress: bool = True
+    agent,
+    env,
+    n: int,
+    video: int = 0,
+    out: Path | None = None,
+    progress: bool = True,
+    seed: int | None = None,
 ) -> list[dict]:
-    """Run ``n`` fixed episodes in order and return their records."""
+    """Run ``n`` fixed episodes in order, one env, and return their records.
+
+    :param video: render the first N episodes as GIFs into ``out``.
+    :param seed: seeds the env's first reset (its noisy detections), as
+        :func:`~affnav_sb3.rollout.run_fixed_episodes` does, so that a run is repeatable.
+    """
     records, frames = [], []
     for k in tqdm(range(n), desc="episodes", disable=not progress):
-        obs, info = env.reset(options={"episode_id": k})
+        obs, info = env.reset(seed=seed if k == 0 else None, options={"episode_id": k})
         if hasattr(agent, "reset"):
             agent.reset()
         done, shots = False, []
@@ -210,7 +221,7 @@ def evaluate(
         for e in envs[1:]:
             e.close()
     else:
-        records = run_episodes(agent, env, n, video, out)
+        records = run_episodes(agent, env, n, video, out, seed=seed)
     add_identity(records, env.unwrapped.episodes)
     summary = summarize(records)
     tables = format_tables({agent_name: summary})
@@ -232,7 +243,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dataset", help="dataset folder (default: the user cache's small one)")
     ap.add_argument("--episodes", type=int, help="first N episodes (default: all)")
     ap.add_argument("--out", type=Path, help="folder for results.json, tables.md and videos")
-    ap.add_argument("--video", type=int, default=0, help="write N episode GIFs")
+    ap.add_argument(
+        "--video",
+        type=int,
+        default=0,
+        help="write the first N episodes as GIFs; every episode then runs in one env, so a "
+        "model's sampled results are those of one env, not of the batched --n-envs run",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
         "--n-envs",

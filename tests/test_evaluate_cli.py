@@ -77,6 +77,23 @@ def test_seed_gives_the_same_episodes_and_another_seed_others(agent, model, tiny
     assert a != _records(agent, tiny_dataset, tmp_path / "c", "--seed", "1")
 
 
+def test_video_run_seeds_its_one_env(tiny_dataset, tmp_path, monkeypatch) -> None:
+    # --video steps one env, not the batched envs that seed their first resets: its seed must
+    # reach that env too (its noisy detections), or the run is not repeatable.
+    from affnav_sb3.envs.affordance_nav import AffordanceNavEnv
+
+    seeds, real = [], AffordanceNavEnv.reset
+
+    def reset(self, *, seed=None, options=None):
+        seeds.append(seed)
+        return real(self, seed=seed, options=options)
+
+    monkeypatch.setattr(AffordanceNavEnv, "reset", reset)
+    flags = ["--seed", "5", "--video", "1", "--detector", "noisy"]
+    _records("random", tiny_dataset, tmp_path / "a", *flags)
+    assert seeds == [5, None, None, None]  # the first of the 4 episodes' resets
+
+
 def test_deterministic_actions_do_not_depend_on_the_seed_or_the_envs(
     model, tiny_dataset, tmp_path
 ) -> None:
