@@ -194,12 +194,16 @@ def evaluate(
             sha = (getattr(agent.model, "affnav", None) or {}).get("detector_sha256")
             det = relocate_detector(det, Path(dataset), sha)
 
+    # A model sees frames of the size it was trained on (AffordanceNav-128-v0's, for one).
+    size = {"image_size": agent.model.observation_space["rgb"].shape[-1]} if is_model else {}
+
     def make() -> gym.Env:
         return gym.make(
             "AffNav/AffordanceNav-v0",
             dataset=dataset,
             split=split,
             render_mode="rgb_array" if video else None,
+            **size,
             **det,
         )
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from affnav_sb3.evaluate import main
@@ -75,6 +76,37 @@ def test_seed_gives_the_same_episodes_and_another_seed_others(agent, model, tiny
     a = _records(agent, tiny_dataset, tmp_path / "a", "--seed", "0")
     assert a == _records(agent, tiny_dataset, tmp_path / "b", "--seed", "0")
     assert a != _records(agent, tiny_dataset, tmp_path / "c", "--seed", "1")
+
+
+def test_a_model_is_evaluated_at_the_image_size_it_was_trained_on(
+    model, tiny_dataset, monkeypatch
+) -> None:
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    import affnav_sb3.evaluate as ev
+
+    class Built(Exception):
+        pass
+
+    real_init, seen = ev.ModelAgent.__init__, []
+
+    def as_if_128(self, *args, **kwargs):  # the loaded model, as if trained on 128 px frames
+        real_init(self, *args, **kwargs)
+        obs = self.model.observation_space
+        self.model.observation_space = spaces.Dict(
+            {**obs.spaces, "rgb": spaces.Box(0, 255, (3, 128, 128), np.uint8)}
+        )
+
+    def make(env_id, **kwargs):
+        seen.append(kwargs.get("image_size"))
+        raise Built
+
+    monkeypatch.setattr(ev.ModelAgent, "__init__", as_if_128)
+    monkeypatch.setattr(gym, "make", make)
+    with pytest.raises(Built):
+        ev.evaluate(model, "val", tiny_dataset, episodes=1)
+    assert seen == [128]
 
 
 def test_video_run_seeds_its_one_env(tiny_dataset, tmp_path, monkeypatch) -> None:
