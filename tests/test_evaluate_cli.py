@@ -63,11 +63,18 @@ def made_envs(monkeypatch) -> list[dict]:
 
 
 def _records(agent: str, dataset: Path, out: Path, *flags: str) -> list[dict]:
+    """The records of 4 val episodes (``--split`` reaches the env: each is a val scene's)."""
+    from affnav_sb3.dataset.folder import Dataset
+
     main(
         ["--agent", agent, "--split", "val", "--dataset", str(dataset), "--episodes", "4"]
         + ["--out", str(out), *flags]
     )
-    return json.loads((out / "results.json").read_text())["episodes"]
+    result = json.loads((out / "results.json").read_text())
+    scenes = Dataset.load(dataset).scenes
+    assert result["split"] == "val"
+    assert {scenes[r["scene"]]["split"] for r in result["episodes"]} == {"val"}
+    return result["episodes"]
 
 
 @pytest.mark.parametrize("agent", ["random", "MODEL"])
