@@ -407,7 +407,7 @@ def resume_spec(run: Path, given: RunSpec, defaults: RunSpec | None = None) -> R
     stored spec instead, so that ``train --resume`` needs no flag repeated; the fields that were
     passed are then compared by :func:`check_resume` (a flag passed with its default value
     counts as not passed). The resumable fields fall back too: a 5M-step run resumed without
-    ``-n`` keeps its budget (the YAML's 1M would end it as finished), and its stop rule.
+    ``-n`` keeps its budget, not the YAML's 1M, and its stop rule.
     With ``defaults`` None, ``given`` as is.
 
     :param run: the run folder.
