@@ -6,9 +6,9 @@
 Each argument is a run record (``runs/*.json``, its ``curve``) or a training folder (its
 ``evaluations.npz``, also while the run still trains). Per run it prints the last evaluated
 step, the best val SR and its step, the first step whose val Cool SR is 50% or more, and the
-mean val SR over each million steps, (lo, lo + 1M] for lo = 1M to 4M. The converged protocol's
-last evaluation, at the end of the 5M budget (5,000,172 for 12 envs), is left out of the windows,
-as it is an extra evaluation past the 5M one.
+mean val SR over each million steps, (lo, lo + 1M] for lo = 1M to 4M. The windows end at the
+converged protocol's budget: its final evaluation, just past it (5,000,172 for 12 envs), is an
+extra one after the last regular evaluation, and is left out.
 """
 
 from __future__ import annotations
@@ -20,11 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from affnav_sb3.experiments import PROTOCOLS
+
 #: Each window's lower end, and its width, in env steps.
 WINDOWS, WIDTH = (1_000_000, 2_000_000, 3_000_000, 4_000_000), 1_000_000
-#: The last step a window may hold: the 5M evaluation (4,999,800 for 12 envs), not the final
-#: one just past it.
-LAST = 5_000_100
 
 
 def load_curve(path: Path) -> dict[str, np.ndarray]:
@@ -57,7 +56,7 @@ def summary(curve: dict[str, np.ndarray]) -> dict:
     t, sr, cool = curve["timesteps"], curve["success_rate"], curve["sr_cool"]
     windows = {}
     for lo in WINDOWS:
-        inside = (t > lo) & (t <= lo + WIDTH) & (t <= LAST)
+        inside = (t > lo) & (t <= min(lo + WIDTH, PROTOCOLS["converged"].steps))
         windows[f"{lo / 1e6:g}-{(lo + WIDTH) / 1e6:g}M"] = (
             round(100 * float(sr[inside].mean()), 1) if inside.any() else None
         )
