@@ -66,3 +66,27 @@ def test_a_file_without_a_val_curve_is_one_line(content, message, tmp_path) -> N
         val_curves.main([str(path)])
     assert str(e.value).startswith(f"error: {path}: no val curve ({message}")
     assert "\n" not in str(e.value)
+
+
+def test_the_mean_over_runs_is_taken_before_rounding(tmp_path, capsys) -> None:
+    """Windows of 40.06, 40.06 and 40.0 round to a mean of 40.07 (40.1), but their mean is 40.04."""
+    runs = []
+    for i, sr_mid in enumerate((0.4006, 0.4006, 0.4)):
+        curve = _curve()
+        curve["success_rate"] = [
+            sr_mid if 1e6 < t <= 2e6 else s for t, s in zip(STEPS, curve["success_rate"])
+        ]
+        (tmp_path / f"s{i}.json").write_text(json.dumps({"curve": curve}))
+        runs.append(str(tmp_path / f"s{i}.json"))
+    val_curves.main([*runs, "--mean"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["mean"] == {
+        "runs": 3,
+        "mean_sr": {"1-2M": 40.0, "2-3M": 60.0, "3-4M": 60.0, "4-5M": 60.0},
+    }
+    assert out[runs[0]]["mean_sr"]["1-2M"] == 40.1
+    early = {k: np.array(v[:25]) for k, v in _curve().items()}  # one run still training
+    assert (
+        val_curves.mean_over_runs([early, val_curves.load_curve(Path(runs[1]))])["mean_sr"]["3-4M"]
+        is None
+    )
