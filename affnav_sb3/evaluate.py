@@ -96,29 +96,35 @@ def run_episodes(
     :param seed: seeds the env's first reset (its noisy detections), as
         :func:`~affnav_sb3.rollout.run_fixed_episodes` does, so that a run is repeatable.
     """
-    records, frames = [], []
+    records, frames = [], {k: [] for k in range(min(video, n))}
     for k in tqdm(range(n), desc="episodes", disable=not progress):
         obs, info = env.reset(seed=seed if k == 0 else None, options={"episode_id": k})
         if hasattr(agent, "reset"):
             agent.reset()
-        done, shots = False, []
+        done, shots = False, frames.get(k)
         while not done:
-            if k < video:
+            if shots is not None:
                 shots.append(env.render())
             obs, _, term, trunc, info = env.step(agent.act(obs, env))
             done = term or trunc
-        if k < video:
+        if shots is not None:
             shots.append(env.render())  # where the agent said Done (or ran out of steps)
         records.append(record_from_info(info))
-        if shots:
-            frames.append(shots)
-    if frames and out is not None:
-        import imageio.v2 as imageio
-
-        for k, shots in enumerate(frames):
-            # imageio's GIF writer reads duration in milliseconds; loop=0 loops forever.
-            imageio.mimsave(out / f"episode_{k:03d}.gif", shots, duration=250, loop=0)
+    if out is not None:
+        write_gifs(frames, out)
     return records
+
+
+def write_gifs(frames: dict[int, list], out: Path) -> None:
+    """Write each episode's frames as ``out/episode_KKK.gif``.
+
+    :param frames: rendered frames by episode position.
+    """
+    import imageio.v2 as imageio
+
+    for k, shots in frames.items():
+        # imageio's GIF writer reads duration in milliseconds; loop=0 loops forever.
+        imageio.mimsave(out / f"episode_{k:03d}.gif", shots, duration=250, loop=0)
 
 
 def add_identity(records: list[dict], episodes: list[dict]) -> None:
@@ -164,7 +170,7 @@ def evaluate(
 
     :param agent_name: a name of :data:`~affnav_sb3.agents.AGENTS` or a ``model.zip``.
     :param out: folder for ``results.json``, ``tables.md`` and the GIFs (None: write nothing).
-    :param video: write the first N episodes as GIFs (runs one env).
+    :param video: write the first N episodes as GIFs.
     :param n_envs: envs a model steps together, one batched forward per step (see
         :mod:`affnav_sb3.rollout`); sampled results are reproducible for a given seed and
         ``n_envs``.
@@ -218,12 +224,15 @@ def evaluate(
     if out is not None:
         check_out(out)
         out.mkdir(parents=True, exist_ok=True)
-    if isinstance(agent, ModelAgent) and not video:
+    if isinstance(agent, ModelAgent):
         envs = [env] + [make() for _ in range(min(n_envs, n) - 1)]
         predict = model_predictor(agent.model, agent.deterministic)
-        records = run_fixed_episodes(predict, envs, range(n), progress=True, seed=seed)
+        frames = {k: [] for k in range(min(video, n))}
+        records = run_fixed_episodes(predict, envs, range(n), True, seed, frames)
         for e in envs[1:]:
             e.close()
+        if out is not None:
+            write_gifs(frames, out)
     else:
         records = run_episodes(agent, env, n, video, out, seed=seed)
     add_identity(records, env.unwrapped.episodes)
@@ -251,8 +260,7 @@ def main(argv: list[str] | None = None) -> None:
         "--video",
         type=int,
         default=0,
-        help="write the first N episodes as GIFs; every episode then runs in one env, so a "
-        "model's sampled results are those of one env, not of the batched --n-envs run",
+        help="write the first N episodes as GIFs (a model's results are the same as without)",
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
@@ -278,8 +286,6 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit("error: --video must be >= 0 and --episodes >= 1")
     if args.video and args.out is None:
         sys.exit("error: --video needs --out, the folder the GIFs are written to")
-    if args.video and args.n_envs is not None:
-        sys.exit("error: --n-envs: not with --video (a video is stepped one env at a time)")
     model_only = [("--deterministic", args.deterministic), ("--n-envs", args.n_envs is not None)]
     if not is_model_path(args.agent) and any(on for _, on in model_only):
         flags = ", ".join(f for f, on in model_only if on)

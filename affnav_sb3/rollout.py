@@ -9,7 +9,8 @@ The batch stays ``K`` wide until the last episode ends (a finished slot repeats 
 observation and its action is ignored), so a recurrent policy's state keeps one row per slot,
 and ``episode_start`` marks the row whose episode just began. Records come back in the order of
 the episode list. Greedy results do not depend on ``K``; sampled ones are reproducible for a
-given seed and ``K`` (the actions of one step are drawn together).
+given seed and ``K`` (the actions of one step are drawn together). Rendering some episodes for a
+video does not change them.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ def run_fixed_episodes(
     episode_ids: Sequence[int],
     progress: bool = False,
     seed: int | None = None,
+    frames: dict[int, list[np.ndarray]] | None = None,
 ) -> list[dict]:
     """Run the fixed episodes ``episode_ids`` on ``envs`` (all of one split) and return their
     records (:func:`~affnav_sb3.metrics.record_from_info`) in the same order.
@@ -63,7 +65,11 @@ def run_fixed_episodes(
     :param episode_ids: episode indices of the split's fixed episode file.
     :param progress: show a tqdm bar over episodes.
     :param seed: seeds each env's first reset (slot ``i`` gets ``seed + i``).
+    :param frames: lists, by position in ``episode_ids``, that those episodes' rendered frames
+        are appended to: one before each step and one where the episode ended (the envs must
+        have ``render_mode="rgb_array"``).
     """
+    frames = frames or {}
     envs = list(envs)[: len(episode_ids)]
     if not envs and len(episode_ids):
         raise ValueError("run_fixed_episodes needs at least one env")
@@ -94,8 +100,13 @@ def run_fixed_episodes(
         for i, env in enumerate(envs):
             if slot_episode[i] is None:
                 continue
+            shots = frames.get(slot_episode[i])
+            if shots is not None:
+                shots.append(env.render())
             obs[i], _, terminated, truncated, info = env.step(int(actions[i]))
             if terminated or truncated:
+                if shots is not None:
+                    shots.append(env.render())  # where the agent said Done (or ran out of steps)
                 records[slot_episode[i]] = record_from_info(info)
                 bar.update(1)
                 begin(i, first=False)

@@ -18,7 +18,6 @@ from affnav_sb3.evaluate import main
         (["--video", "-1"], "--video must be >= 0 and --episodes >= 1"),
         (["--episodes", "0"], "--video must be >= 0 and --episodes >= 1"),
         (["--video", "2"], "--video needs --out"),
-        (["--video", "2", "--out", "OUT", "--n-envs", "4"], "--n-envs: not with --video"),
         (["--deterministic"], "--deterministic: only for a model (.zip); 'random' is a named"),
         (["--n-envs", "4"], "--n-envs: only for a model (.zip); 'random' is a named agent"),
         (["--n-envs", "4", "--deterministic"], "--deterministic, --n-envs: only for a model"),
@@ -131,6 +130,24 @@ def test_video_run_seeds_its_one_env(tiny_dataset, tmp_path, monkeypatch) -> Non
     flags = ["--seed", "5", "--video", "1", "--detector", "noisy"]
     _records("random", tiny_dataset, tmp_path / "a", *flags)
     assert seeds == [5, None, None, None]  # the first of the 4 episodes' resets
+
+
+def test_a_models_video_leaves_its_sampled_results_as_they_are(model, tiny_dataset, tmp_path):
+    from PIL import Image
+
+    # The same batched run (3 envs, seeded alike), with two of its episodes rendered.
+    plain = _records(model, tiny_dataset, tmp_path / "a", "--seed", "3", "--n-envs", "3")
+    filmed = _records(
+        model, tiny_dataset, tmp_path / "c", "--seed", "3", "--n-envs", "3", "--video", "2"
+    )
+    assert filmed == plain
+    assert sorted(p.name for p in (tmp_path / "c").glob("*.gif")) == [
+        "episode_000.gif",
+        "episode_001.gif",
+    ]
+    for k in (0, 1):  # a frame per step and the last (Pillow merges identical ones)
+        gif = Image.open(tmp_path / "c" / f"episode_{k:03d}.gif")
+        assert 1 < gif.n_frames <= plain[k]["path_length"] + 1
 
 
 def test_deterministic_actions_do_not_depend_on_the_seed_or_the_envs(
