@@ -277,11 +277,11 @@ class FeatureTableCallback(BaseCallback):
     ``callback`` entry.
 
     :param dataset: the dataset folder the env reads.
-    :param image_size: the env's frame size.
+    :param image_size: the env's frame size (None: that of the model's observations).
     :param features: ``table`` (float32 rows) or ``table-fp16`` (:data:`TABLE_DTYPES`).
     """
 
-    def __init__(self, dataset: str, image_size: int = 64, features: str = "table") -> None:
+    def __init__(self, dataset: str, image_size: int | None = None, features: str = "table"):
         super().__init__()
         if features not in TABLE_DTYPES:
             raise ValueError(f"unknown features {features!r}; valid: {', '.join(TABLE_DTYPES)}")
@@ -291,7 +291,8 @@ class FeatureTableCallback(BaseCallback):
         extractor = self.model.policy.features_extractor
         if hasattr(extractor, "frozen_networks"):
             dtype = TABLE_DTYPES[self.features]
-            attach(extractor, self.dataset, self.image_size, dtype=dtype)
+            size = self.image_size or self.model.observation_space["rgb"].shape[-1]
+            attach(extractor, self.dataset, size, dtype=dtype)
 
     def _on_step(self) -> bool:
         return True

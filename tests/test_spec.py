@@ -14,6 +14,7 @@ import pytest
 import torch as th
 import yaml
 
+from affnav_sb3 import ENV_IDS
 from affnav_sb3.models import UsageError, dataset_identity
 from affnav_sb3.spec import RunSpec, make_spec, spec_differences, stored_spec
 from affnav_sb3.train import build_parser, check_resume, resume_spec, spec_from_args, train
@@ -304,15 +305,19 @@ def test_experiments_build_the_spec_the_cli_builds(tmp_path: Path) -> None:
     assert got == _cli(*argv)
 
 
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
 @pytest.mark.parametrize("algo", ["a2c", "ppo"])
-def test_rl_zoo3_builds_the_spec_the_cli_builds(algo: str) -> None:
+def test_rl_zoo3_builds_the_spec_the_cli_builds(algo: str, env_id: str) -> None:
     from affnav_sb3.zoo import zoo_spec
 
     env = {"AFFNAV_CLASSIFIER": "none", "AFFNAV_ENCODER": "none", "AFFNAV_DETECTOR": "gt"}
-    got = zoo_spec(algo, env)
-    cli = _cli("--algo", algo, "--classifier", "none", "--encoder", "none", "--detector", "gt")
+    got = zoo_spec(algo, env, env_id)
+    cli = _cli(
+        *("--algo", algo, "--env", env_id, "--classifier", "none", "--encoder", "none"),
+        *("--detector", "gt"),
+    )
     assert got == cli
-    assert zoo_spec(algo, {}) == _cli("--algo", algo)
+    assert zoo_spec(algo, {}, env_id) == _cli("--algo", algo, "--env", env_id)
 
 
 def test_make_spec_takes_the_config_then_params_then_flags() -> None:

@@ -157,7 +157,7 @@ def test_resume_after_kill(tiny_dataset, tmp_path):
     assert len(list((run / "tb").iterdir())) == 1  # one TensorBoard curve
 
 
-def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
+def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path, env_id="AffNav/AffordanceNav-v0"):
     (tmp_path / "home").mkdir()
     (tmp_path / "home" / "small").symlink_to(tiny_dataset)
     out = subprocess.run(
@@ -168,7 +168,7 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
             "--algo",
             "a2c",
             "--env",
-            "AffNav/AffordanceNav-v0",
+            env_id,
             "--gym-packages",
             "affnav_sb3",
             "-conf",
@@ -193,9 +193,54 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
         },
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    assert (
-        tmp_path / "logs" / "a2c" / "AffNav-AffordanceNav-v0_1" / "AffNav-AffordanceNav-v0.zip"
-    ).is_file()
+    name = env_id.replace("/", "-")
+    assert (tmp_path / "logs" / "a2c" / f"{name}_1" / f"{name}.zip").is_file()
+
+
+def test_the_zoo_config_has_an_entry_per_env_id_with_its_own_env(
+    tiny_dataset, tmp_path, monkeypatch
+) -> None:
+    import gymnasium as gym
+
+    import affnav_sb3
+    from affnav_sb3.zoo import zoo_hyperparams
+
+    (tmp_path / "small").symlink_to(tiny_dataset)
+    monkeypatch.setenv("AFFNAV_HOME", str(tmp_path))
+    for var, value in {"CLASSIFIER": "none", "ENCODER": "none", "DETECTOR": "gt"}.items():
+        monkeypatch.setenv(f"AFFNAV_{var}", value)
+    hyperparams = zoo_hyperparams("a2c")
+    assert list(hyperparams) == list(affnav_sb3.ENV_IDS)
+    for env_id, registered in affnav_sb3.ENV_IDS.items():
+        env = gym.make(env_id, split="val", **hyperparams[env_id]["env_kwargs"]).unwrapped
+        backend = "LiveBackend" if registered.get("backend") == "live" else "CacheBackend"
+        assert (env.size, type(env.backend).__name__) == (
+            registered.get("image_size", 64),
+            backend,
+        ), env_id
+        env.close()
+    with pytest.raises(KeyError):
+        hyperparams["CartPole-v1"]
+
+
+def test_the_zoo_callback_attaches_the_table_at_the_models_frame_size(monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    from gymnasium import spaces
+
+    import affnav_sb3.features as features
+
+    sizes = []
+    monkeypatch.setattr(features, "attach", lambda ext, root, size, dtype: sizes.append(size))
+    callback = features.FeatureTableCallback("DATASET")
+    rgb = spaces.Box(0, 255, (3, 128, 128), np.uint8)
+    extractor = SimpleNamespace(frozen_networks=None)
+    callback.model = SimpleNamespace(
+        observation_space=spaces.Dict({"rgb": rgb}),
+        policy=SimpleNamespace(features_extractor=extractor),
+    )
+    callback._on_training_start()
+    assert sizes == [128]
 
 
 @pytest.mark.parametrize(
