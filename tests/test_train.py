@@ -157,7 +157,7 @@ def test_resume_after_kill(tiny_dataset, tmp_path):
     assert len(list((run / "tb").iterdir())) == 1  # one TensorBoard curve
 
 
-def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path, env_id="AffNav/AffordanceNav-v0"):
+def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path):
     (tmp_path / "home").mkdir()
     (tmp_path / "home" / "small").symlink_to(tiny_dataset)
     out = subprocess.run(
@@ -168,7 +168,7 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path, env_id="AffNav/Aff
             "--algo",
             "a2c",
             "--env",
-            env_id,
+            "AffNav/AffordanceNav-v0",
             "--gym-packages",
             "affnav_sb3",
             "-conf",
@@ -193,8 +193,9 @@ def test_real_rl_zoo3_runs_on_our_env(tiny_dataset, tmp_path, env_id="AffNav/Aff
         },
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    name = env_id.replace("/", "-")
-    assert (tmp_path / "logs" / "a2c" / f"{name}_1" / f"{name}.zip").is_file()
+    assert (
+        tmp_path / "logs" / "a2c" / "AffNav-AffordanceNav-v0_1" / "AffNav-AffordanceNav-v0.zip"
+    ).is_file()
 
 
 def test_the_zoo_config_has_an_entry_per_env_id_with_its_own_env(
