@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,7 @@ import torch as th
 
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.landscape_labels import INTERACTIONS, load_scene_frames
+from affnav_sb3.dataset.store import DatasetError
 from affnav_sb3.perception.landscape import load_landscape, predict_landscape
 from affnav_sb3.perception.manipulation import load_classifier, predict_scores
 from affnav_sb3.planning.problem import MANIPULATIONS
@@ -100,9 +102,28 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     th.set_num_threads(1)
-    data = Dataset.load(args.dataset)
-    landscape = load_landscape(args.landscape or data.root / "landscape.pt")
-    classifier = load_classifier(args.classifier or data.root / "manipulation_classifier.pt")
+    try:
+        data = Dataset.load(args.dataset)
+    except DatasetError as e:
+        sys.exit(f"error: {str(e).splitlines()[0]}")
+    nets = {}  # each network's checkpoint, and the module that trains it
+    for flag, given, default, trainer in (
+        ("--landscape", args.landscape, "landscape.pt", "train_landscape"),
+        ("--classifier", args.classifier, "manipulation_classifier.pt", "train_manipulation"),
+    ):
+        nets[flag] = given or data.root / default
+        if not nets[flag].is_file():
+            sys.exit(
+                f"error: {flag} {nets[flag]}: no such file; give a checkpoint of "
+                f"affnav_sb3.perception.{trainer} (default: DATASET/{default})"
+            )
+    if args.out and not args.out.parent.is_dir():
+        sys.exit(f"error: --out {args.out}: its folder {args.out.parent} does not exist")
+    try:
+        landscape = load_landscape(nets["--landscape"])
+        classifier = load_classifier(nets["--classifier"])
+    except ValueError as e:  # another file type, or a newer checkpoint version
+        sys.exit(f"error: {e}")
     pooled: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in MANIPULATIONS}
     for name in data.manifest["scenes"]:
         scene = data.scenes[name]

@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         help="compare a fresh table with --out instead of writing it; exit 1 if they differ",
     )
     args = parser.parse_args(argv)
+    if args.check and not args.out.is_file():
+        sys.exit(f"error: --check: no table at {args.out} to compare with; run without --check")
 
     emb = _embeddings_module()
     words = emb.required_vocabulary()

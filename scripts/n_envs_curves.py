@@ -7,7 +7,8 @@ sample efficient as the 12 envs of the shipped config?).
 
 Each series, ``[ALGO:]N_ENVS=FOLDER`` (ALGO: ``experiments --algo``, default a2c), is an
 ``experiments --out`` folder whose runs trained with that learner and that many envs (checked
-against the run's JSON, or its ``config.yml``); the curves are cut at ``--steps``, so
+against the run's JSON, or its ``config.yml``; a run that records neither is taken to have
+trained with N_ENVS, with a warning); the curves are cut at ``--steps``, so
 a converged 5M-step run serves as the first 1M steps of the same training. For every series:
 the val SR (the 200-episode stratified subset, so per-episode SR is the macro SR) at each
 evaluation, mean ± sd over seeds, and the median ``time/env_steps_per_s`` of its runs (up to
@@ -42,7 +43,8 @@ def load_series(folder: Path, model: str, n_envs: int, steps: int, algo: str = "
     """The runs of ``model`` in ``folder`` (one per seed), cut at ``steps``.
 
     :param n_envs: the envs the runs must have trained with (the run's JSON, or its
-        ``config.yml`` for runs written before the JSON recorded it).
+        ``config.yml`` for runs written before the JSON recorded it; a run with neither is
+        taken to have trained with ``n_envs``, with a warning).
     :param algo: the learner they must have trained with (runs made before the JSON recorded
         it were A2C runs).
     """
@@ -66,16 +68,22 @@ def load_series(folder: Path, model: str, n_envs: int, steps: int, algo: str = "
             )
         elif trained != n_envs:
             sys.exit(f"error: {path} trained with {trained} envs, not {n_envs}")
+        curve = run.get("curve") or {}
+        if not {"timesteps", "success_rate"} <= curve.keys():
+            sys.exit(f"error: {path} has no curve (its val SR at each evaluation)")
+        t = np.asarray(curve["timesteps"])
+        keep = t <= steps
+        if not keep.any():
+            first = f"its first is at {t[0]} steps" if len(t) else "it has none"
+            sys.exit(f"error: --steps {steps}: {path} has no evaluation by then ({first})")
         # The speed over the same stretch as the curve: a longer run's TensorBoard files up to
         # --steps, else the run's own median.
         speed = median_speed(run_dir / "tb", until=steps) if (run_dir / "tb").is_dir() else None
-        t = np.asarray(run["curve"]["timesteps"])
-        keep = t <= steps
         runs.append(
             {
                 "seed": seed,
                 "timesteps": t[keep].tolist(),
-                "val_sr": np.asarray(run["curve"]["success_rate"])[keep].tolist(),
+                "val_sr": np.asarray(curve["success_rate"])[keep].tolist(),
                 "env_steps_per_s": speed if speed is not None else run.get("env_steps_per_s"),
             }
         )
@@ -185,6 +193,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=1_000_000, help="cut every curve here")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
+    if args.steps < 1:
+        sys.exit(f"error: --steps {args.steps}: must be >= 1 (env steps to cut every curve at)")
     series = {}
     for item in args.series:
         key, sep, folder = item.partition("=")

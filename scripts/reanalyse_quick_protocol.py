@@ -24,12 +24,19 @@ from affnav_sb3.metrics import compare
 def load_runs(runs: Path, episodes: Path) -> dict[str, list[list[dict]]]:
     """Every run's sampled test records, with scene and floorplan added, by model name.
 
-    :raises ValueError: for a run that is not a version-1 run of all the file's episodes.
+    :raises ValueError: for an episodes file without its ``episodes``, or a run that is not a
+        version-1 run of all the file's episodes.
     """
-    where = {i: (s, f) for i, s, f in json.loads(episodes.read_text())["episodes"]}
+    doc = json.loads(episodes.read_text())
+    if not isinstance(doc, dict) or "episodes" not in doc:
+        raise ValueError(f"{episodes} has no 'episodes' list of [episode id, scene, floorplan]")
+    where = {i: (s, f) for i, s, f in doc["episodes"]}
     out: dict[str, list[list[dict]]] = collections.defaultdict(list)
     for path in sorted(runs.glob("*_s[0-9]*.json")):
-        records = json.loads(path.read_text())["test_sampled"]
+        run = json.loads(path.read_text())
+        if "test_sampled" not in run:
+            raise ValueError(f"{path} has no test_sampled records")
+        records = run["test_sampled"]
         if any("scene" in r for r in records):  # a newer test file's run: its ids are others
             raise ValueError(f"{path}: its records name their scenes; not a version-1 run")
         ids = sorted(r["episode_id"] for r in records)
@@ -61,6 +68,8 @@ def main(argv: list[str] | None = None) -> None:
     for flag, path in (("--runs", args.runs), ("--episodes", args.episodes)):
         if not path.exists():
             ap.error(f"{flag} {path} does not exist")
+    if args.out and not args.out.parent.is_dir():
+        ap.error(f"--out {args.out}: its folder {args.out.parent} does not exist")
     try:
         runs = load_runs(args.runs, args.episodes)
     except ValueError as e:

@@ -24,8 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from affnav_sb3.dataset.folder import Dataset
-from affnav_sb3.experiments import DETECTION_READERS, DETECTORS, run_name
+from affnav_sb3.dataset.store import DatasetError
+from affnav_sb3.experiments import ALL_MODELS, DETECTION_READERS, DETECTORS, run_name
 from affnav_sb3.planning.problem import MANIPULATIONS
+
+#: What :func:`confusion` reads of each test record: how and where the episode ended.
+RECORD_KEYS = ("scene", "manipulation", "success", "stopped_by", "position")
 
 
 def places_by_manipulation(scene: dict) -> dict[str, set[int]]:
@@ -86,11 +90,36 @@ def markdown(model: str, table: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _test_records(ap: argparse.ArgumentParser, path: Path, data: Dataset) -> list[dict]:
+    """A run file's ``test_sampled`` records; a file without them, whose records lack a
+    :data:`RECORD_KEYS` field, or of scenes not in ``data`` is an ``ap.error``."""
+    records = json.loads(path.read_text()).get("test_sampled")
+    if records is None:
+        ap.error(f"{path} has no test_sampled records")
+    lacking = [k for k in RECORD_KEYS if any(k not in r for r in records)]
+    if lacking:
+        ap.error(
+            f"{path}: its test records lack {', '.join(lacking)} (a run evaluated before the "
+            "env recorded how episodes end); evaluate it again"
+        )
+    unknown = sorted({r["scene"] for r in records} - set(data.scenes))
+    if unknown:
+        ap.error(f"{path}: scene {unknown[0]} is not in the --dataset; give the runs' dataset")
+    return records
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, required=True, help="an experiments --out folder")
     ap.add_argument("--dataset", type=Path, required=True, help="the runs' dataset")
-    ap.add_argument("--models", nargs="+", required=True, help="model names of the run files")
+    ap.add_argument(
+        "--models",
+        nargs="+",
+        required=True,
+        choices=ALL_MODELS,
+        metavar="MODEL",
+        help=f"model names of the run files: {', '.join(ALL_MODELS)}",
+    )
     ap.add_argument(
         "--detector",
         default="learned",
@@ -99,15 +128,20 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--out", type=Path, help="write every table as JSON here")
     args = ap.parse_args(argv)
-    data = Dataset.load(args.dataset.expanduser())
-    result = {}
+    try:
+        data = Dataset.load(args.dataset.expanduser())
+    except DatasetError as e:
+        ap.error(str(e).splitlines()[0])
+    runs = {}  # every model's run files and their records, read before any table is printed
     for model in args.models:
         det = args.detector if model in DETECTION_READERS else "gt"  # the others run once, on gt
         names = [run_name(model, seed, det) for seed in range(100)]
         files = [f for f in (args.runs / "runs" / f"{n}.json" for n in names) if f.is_file()]
         if not files:
             ap.error(f"no run files of {model} in {args.runs / 'runs'}")
-        records = [r for f in files for r in json.loads(f.read_text())["test_sampled"]]
+        runs[model] = files, [r for f in files for r in _test_records(ap, f, data)]
+    result = {}
+    for model, (files, records) in runs.items():
         result[model] = {"runs": [f.name for f in files], "table": confusion(records, data)}
         print(markdown(f"{model} ({len(files)} runs)", result[model]["table"]), end="\n\n")
     if args.out:

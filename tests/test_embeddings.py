@@ -251,3 +251,23 @@ def test_make_word_vectors_writes_out_and_checks_it(tmp_path, monkeypatch, capsy
     script.write_table(out, words[1:], edited[1:], {"model": "eye"})
     assert script.main(["--out", str(out), "--check"]) == 1
     assert f"vocabulary differs: ['{words[0]}']" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "out",
+    ["{p}/missing.npz", "{p}/missing/table.npz", "{p}"],
+    ids=["no file", "no folder", "a folder"],
+)
+def test_make_word_vectors_check_without_a_table_is_one_line(out, tmp_path, monkeypatch) -> None:
+    script = _script("make_word_vectors")
+
+    def embed(words: list[str]) -> tuple[np.ndarray, dict[str, str]]:
+        raise AssertionError("the model embedded the words")
+
+    monkeypatch.setattr(script, "embed", embed)
+    monkeypatch.setattr(sys, "path", [*sys.path])  # main puts the checkout on it
+    out = out.format(p=tmp_path)
+    with pytest.raises(SystemExit) as e:
+        script.main(["--out", out, "--check"])
+    assert e.value.code == f"error: --check: no table at {out} to compare with; run without --check"
+    assert not any(tmp_path.iterdir())  # nothing written

@@ -6,6 +6,7 @@ import importlib.util
 import json
 from itertools import product
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -151,3 +152,57 @@ def test_split_flag_scores_that_splits_scenes_only(
     assert set(result["auc"]) == {
         m for n in val for m, _ in data.scenes[n]["affordance_pairs"].values()
     }
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        ([], "No dataset at {p}/nowhere (manifest.json missing)"),
+        (
+            ["--dataset", "{p}/data"],
+            "--landscape {p}/data/landscape.pt: no such file; give a checkpoint of "
+            "affnav_sb3.perception.train_landscape (default: DATASET/landscape.pt)",
+        ),
+        (
+            ["--dataset", "{p}/data", "--landscape", "{p}/nets/other.pt"],
+            "--classifier {p}/data/manipulation_classifier.pt: no such file; give a checkpoint "
+            "of affnav_sb3.perception.train_manipulation",
+        ),
+        (
+            ["--dataset", "{p}/data", "--landscape", "{p}/nets/other.pt"]
+            + ["--classifier", "{p}/nets/other.pt", "--out", "{p}/missing/auc.json"],
+            "--out {p}/missing/auc.json: its folder {p}/missing does not exist",
+        ),
+        (
+            ["--dataset", "{p}/data", "--landscape", "{p}/nets/other.pt"]
+            + ["--classifier", "{p}/nets/other.pt", "--out", "{p}/auc.json"],
+            "{p}/nets/other.pt is not an interaction-landscape checkpoint",
+        ),
+    ],
+    ids=["no dataset", "no landscape", "no classifier", "no out folder", "not a landscape"],
+)
+def test_bad_input_is_one_line_before_any_state_is_scored(flags, message, tmp_path, monkeypatch):
+    # A stand-in dataset of one test scene (the real loader for any other folder), and a
+    # checkpoint of no network of ours.
+    data = SimpleNamespace(
+        root=tmp_path / "data", manifest={"scenes": ["S"]}, scenes={"S": {"split": "test"}}
+    )
+    real = frozen_signals.Dataset.load
+
+    def load(path):
+        return data if Path(path) == data.root else real(path)
+
+    monkeypatch.setattr(frozen_signals, "Dataset", SimpleNamespace(load=load))
+
+    def scored(*args):
+        raise AssertionError("a state was scored")
+
+    monkeypatch.setattr(frozen_signals, "scene_scores", scored)
+    (tmp_path / "nets").mkdir()
+    th.save({"format": "other"}, tmp_path / "nets" / "other.pt")
+    argv = ["--dataset", "{p}/nowhere", *flags]  # a later --dataset wins
+    with pytest.raises(SystemExit) as e:
+        frozen_signals.main([a.format(p=tmp_path) for a in argv])
+    code = e.value.code  # the message (a missing dataset's goes on with how to build one)
+    assert code.startswith(f"error: {message.format(p=tmp_path)}") and "\n" not in code, code
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["nets", "other.pt"]  # nothing written

@@ -100,6 +100,37 @@ def test_bad_series_are_one_line(tmp_path: Path) -> None:
     assert "unknown algo 'dqn'; valid: a2c" in _error(["--series", f"dqn:64={ppo}", *out])
 
 
+def _no_curve(folder: Path) -> Path:
+    """A run JSON without its val curve (the script's reason to be), beside a good run."""
+    _runs(folder, 12, [[0.1]])
+    (folder / "runs" / "Ours_ALL_learned_s1.json").write_text(json.dumps({"n_envs": 12}))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "steps, make, message",
+    [
+        ("0", lambda p: _runs(p, 12, [[0.1]]), "--steps 0: must be >= 1"),
+        ("-100000", lambda p: _runs(p, 12, [[0.1]]), "--steps -100000: must be >= 1"),
+        # Below every run's first evaluation (at 99,996 steps): no curve is left to compare.
+        (
+            "50000",
+            lambda p: _runs(p, 12, [[0.1, 0.2]]),
+            "--steps 50000: {p}/runs/Ours_ALL_learned_s0.json has no evaluation by then (its "
+            "first is at 99996 steps)",
+        ),
+        ("200000", _no_curve, "{p}/runs/Ours_ALL_learned_s1.json has no curve"),
+    ],
+    ids=["zero steps", "negative steps", "before the first evaluation", "no curve"],
+)
+def test_bad_steps_and_runs_are_one_line(steps, make, message, tmp_path: Path) -> None:
+    folder = make(tmp_path / "12")
+    out = tmp_path / "out"
+    error = _error(["--series", f"12={folder}", "--steps", steps, "--out", str(out)])
+    assert error.startswith("error: ") and message.format(p=folder) in error, error
+    assert not out.exists()  # nothing written
+
+
 def test_model_picks_whose_runs_are_read(tmp_path: Path) -> None:
     # One folder holds both models' runs; --model BASELINE reads BASELINE_s*.json only.
     both = _runs(tmp_path / "12", 12, [[0.1, 0.3], [0.3, 0.5]])

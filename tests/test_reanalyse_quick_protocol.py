@@ -39,18 +39,40 @@ def _runs(folder: Path, names: dict[str, int], **extra) -> Path:
     return folder
 
 
+def _not_a_run(folder: Path) -> Path:
+    """A folder whose one run file holds no test records (beside its summary)."""
+    folder.mkdir()
+    (folder / "BASELINE_s0.json").write_text(json.dumps({"summary": {}}))
+    return folder
+
+
 @pytest.mark.parametrize(
-    "make, message",
+    "make, flags, message",
     [
-        (lambda p: p / "nowhere", "--runs {p}/nowhere does not exist"),
-        (lambda p: _runs(p / "r", {"INTEXP_s0": 1000}), "no BASELINE runs in {p}/r"),
-        (lambda p: _runs(p / "r", {"BASELINE_s0": 10}), "has 10 test records, not the 1000"),
-        (lambda p: _runs(p / "r", {"BASELINE_s0": 1000}, scene="X"), "not a version-1 run"),
+        (lambda p: p / "nowhere", [], "--runs {p}/nowhere does not exist"),
+        (lambda p: _runs(p / "r", {"INTEXP_s0": 1000}), [], "no BASELINE runs in {p}/r"),
+        (lambda p: _runs(p / "r", {"BASELINE_s0": 10}), [], "has 10 test records, not the 1000"),
+        (lambda p: _runs(p / "r", {"BASELINE_s0": 1000}, scene="X"), [], "not a version-1 run"),
+        (lambda p: _not_a_run(p / "r"), [], "{p}/r/BASELINE_s0.json has no test_sampled records"),
+        # A run file given as the episodes file.
+        (
+            lambda p: _runs(p / "r", {"BASELINE_s0": 1000}),
+            ["--episodes", "{p}/r/BASELINE_s0.json"],
+            "{p}/r/BASELINE_s0.json has no 'episodes' list of [episode id, scene, floorplan]",
+        ),
+        (
+            lambda p: _runs(p / "r", {"BASELINE_s0": 1000, "INTEXP_s0": 1000}),
+            ["--out", "{p}/missing/lines.txt"],
+            "--out {p}/missing/lines.txt: its folder {p}/missing does not exist",
+        ),
     ],
 )
-def test_bad_input_is_one_line(make, message, tmp_path, capsys):
+def test_bad_input_is_one_line(make, flags, message, tmp_path, capsys):
     runs = make(tmp_path)
+    argv = ["--runs", str(runs), "--episodes", str(EPISODES), "--out", str(tmp_path / "lines.txt")]
     with pytest.raises(SystemExit):
-        reanalyse.main(["--runs", str(runs), "--episodes", str(EPISODES)])
-    last = capsys.readouterr().err.strip().splitlines()[-1]  # argparse prints usage first
+        reanalyse.main(argv + [f.format(p=tmp_path) for f in flags])  # a later flag wins
+    captured = capsys.readouterr()
+    last = captured.err.strip().splitlines()[-1]  # argparse prints usage first
     assert "error: " in last and message.format(p=tmp_path) in last
+    assert captured.out == "" and not (tmp_path / "lines.txt").exists()  # no comparison ran

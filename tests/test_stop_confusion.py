@@ -116,3 +116,57 @@ def test_detector_picks_which_run_files_are_read(tmp_path, monkeypatch, capsys):
     with pytest.raises(SystemExit):
         cool("--detector", "yolo")  # not a detector of the tables
     assert "invalid choice: 'yolo'" in capsys.readouterr().err
+
+
+OLD = {k: v for k, v in _rec("Cool", 0).items() if k in ("manipulation", "success")}
+
+
+@pytest.mark.parametrize(
+    "models, files, message",
+    [
+        (["BASELINE"], {}, "No dataset at {p}/nowhere (manifest.json missing)"),
+        # Every model is checked before a table is printed: BASELINE's is not.
+        (["BASELINE", "Ours(AL)"], {}, "argument --models: invalid choice: 'Ours(AL)' (choose"),
+        (["BASELINE", "Ours(GRAPH)"], {}, "no run files of Ours(GRAPH) in {p}/runs"),
+        (["BASELINE"], {"BASELINE_s1": {}}, "{p}/runs/BASELINE_s1.json has no test_sampled"),
+        (
+            ["BASELINE"],
+            {"BASELINE_s1": {"test_sampled": [OLD]}},
+            "{p}/runs/BASELINE_s1.json: its test records lack scene, stopped_by, position (a run "
+            "evaluated before the env recorded how episodes end)",
+        ),
+        (
+            ["BASELINE"],
+            {"BASELINE_s1": {"test_sampled": [_rec("Cool", 0) | {"scene": "T"}]}},
+            "{p}/runs/BASELINE_s1.json: scene T is not in the --dataset",
+        ),
+    ],
+    ids=["no dataset", "unknown model", "no run files", "no records", "old records", "scene"],
+)
+def test_bad_input_is_one_line_before_any_table(
+    models, files, message, tmp_path, monkeypatch, capsys
+):
+    # The hand-made dataset at {p}/data (the real loader elsewhere), and a good BASELINE run.
+    real = stop_confusion.Dataset.load
+    data = SimpleNamespace(scenes={"S": SCENE})
+
+    def load(path):
+        return data if path == tmp_path / "data" else real(path)
+
+    monkeypatch.setattr(stop_confusion, "Dataset", SimpleNamespace(load=load))
+    files = {"BASELINE_s0": {"test_sampled": [_rec("Cool", 0)]}, **files}
+    (tmp_path / "runs").mkdir()
+    for name, run in files.items():
+        (tmp_path / "runs" / f"{name}.json").write_text(json.dumps(run))
+    dataset = tmp_path / ("nowhere" if "No dataset" in message else "data")
+    out = tmp_path / "confusion.json"
+    argv = ["--runs", str(tmp_path), "--dataset", str(dataset), "--out", str(out)]
+    with pytest.raises(SystemExit) as e:
+        stop_confusion.main([*argv, "--models", *models])
+    assert e.value.code == 2
+    captured = capsys.readouterr()
+    last = captured.err.strip().splitlines()[-1]  # argparse prints usage first
+    assert "error: " in last and message.format(p=tmp_path) in last, last
+    if "invalid choice" in message:
+        assert "'BASELINE', " in last  # the valid models
+    assert captured.out == "" and not out.exists()
