@@ -18,11 +18,13 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 from affnav_sb3.collect import PRESETS, collect, preset_scenes
+from affnav_sb3.world.floorplans import parse_name
 
 TARGETS_S = {"tiny": 60.0, "small": 300.0, "full": 1800.0}
 
@@ -93,6 +95,14 @@ def main() -> None:
     ap.add_argument("--floorplan", default="FloorPlan1", help="scene for the planner figure")
     ap.add_argument("--skip-planner", action="store_true")
     args = ap.parse_args()
+    for flag, value, low in (("--workers", args.workers, 1), ("--seed", args.seed, 0)):
+        if value < low:
+            sys.exit(f"error: {flag} {value}: too small; valid: an integer >= {low}")
+    if not args.skip_planner:
+        try:
+            parse_name(args.floorplan)
+        except ValueError as e:
+            sys.exit(f"error: --floorplan {args.floorplan}: {e}")
     print(f"load average at start {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
     print(f"collect, workers={args.workers}, seed={args.seed}")
     for preset in args.presets:

@@ -53,6 +53,8 @@ def main() -> None:
     ap.add_argument("--dataset", type=Path, default=store.DEFAULT_ROOT / "bench")
     ap.add_argument("--gb", type=float, default=2.0, help="how much of the dataset to check")
     args = ap.parse_args()
+    if not args.gb > 0:  # also NaN
+        raise SystemExit(f"error: --gb {args.gb:g}: not a positive size; valid: a number of GB > 0")
     files = big_files(args.dataset.expanduser(), args.gb)
     if not files:
         raise SystemExit(f"error: no frames or feature tables under {args.dataset}")

@@ -17,7 +17,8 @@ It prints, each against its target with PASS/FAIL where there is one:
     >= 1,000 steps/s. Then the cache / live ratio of this run.
 (c) SB3 ``make_vec_env`` with ``--n-envs`` cache-backend envs, ``DummyVecEnv`` vs
     ``SubprocVecEnv`` (``--start-method``), stepping a batch of random actions per
-    ``vec_env.step``; steps/s counts single-env steps, and which one is faster.
+    ``vec_env.step``; steps/s counts single-env steps, and which one is faster. ``--skip-vec``
+    skips (c) alone.
 (d) the batched :class:`~affnav_sb3.envs.vector.AffordanceNavVecEnv` against ``DummyVecEnv``
     at each of ``--vector-envs`` (12 32 64), in interleaved rounds: microseconds per env step.
     Target <= 5 us per env step at 64 envs. ``--only-vector`` runs (d) alone. Also the vector
@@ -37,6 +38,8 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy/torch; inherited by workers
 
 import argparse  # noqa: E402
+import multiprocessing  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -47,6 +50,9 @@ from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
 
 import affnav_sb3  # noqa: E402, F401  (registers the env ids)
+from affnav_sb3.dataset.folder import Dataset  # noqa: E402
+from affnav_sb3.dataset.store import DatasetError  # noqa: E402
+from affnav_sb3.envs.affordance_nav import DETECTORS  # noqa: E402
 
 CACHE_ID, LIVE_ID = "AffNav/AffordanceNav-v0", "AffNav/AffordanceNavLive-v0"
 TARGET_CACHE, TARGET_LIVE = 20_000, 1_000
@@ -125,14 +131,28 @@ def main() -> None:
     ap.add_argument("--live-steps", type=int, default=3_000, help="live-backend steps, (b)")
     ap.add_argument("--vec-steps", type=int, default=30_000, help="single-env steps per VecEnv")
     ap.add_argument("--n-envs", type=int, default=12)
-    ap.add_argument("--start-method", default="forkserver", help="SubprocVecEnv start method")
+    ap.add_argument(
+        "--start-method",
+        default="forkserver",
+        choices=multiprocessing.get_all_start_methods(),
+        help="SubprocVecEnv start method",
+    )
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--skip-vec", action="store_true", help="skip (c)")
+    ap.add_argument("--skip-vec", action="store_true", help="skip (c); (d) still runs")
     ap.add_argument("--vector-envs", type=int, nargs="+", default=[12, 32, 64], help="(d)")
     ap.add_argument("--only-vector", action="store_true", help="run (d) alone")
-    ap.add_argument("--vector-detector", default="learned", help="(d)'s detector: learned, gt")
+    ap.add_argument("--vector-detector", default="learned", choices=DETECTORS, help="(d)")
     args = ap.parse_args()
+    counts = [("--steps", args.steps, 1), ("--live-steps", args.live_steps, 1)]
+    counts += [("--warmup", args.warmup, 0), ("--n-envs", args.n_envs, 1)]
+    for flag, value, low in counts + [("--vector-envs", n, 1) for n in args.vector_envs]:
+        if value < low:
+            sys.exit(f"error: {flag} {value}: too small; valid: an integer >= {low}")
     dataset = str(Path(args.dataset).expanduser())
+    try:  # what the envs load first (once per process), so a bad folder fails before (a)
+        Dataset.load(dataset)
+    except DatasetError as e:
+        sys.exit(f"error: --dataset {args.dataset}: {str(e).splitlines()[0]}")
     torch.set_num_threads(1)
     print(
         f"dataset {dataset}; load average at start {os.getloadavg()[0]:.2f} "
@@ -189,30 +209,34 @@ def main() -> None:
         f"(cache / live with 4 open scenes: {cache_rate / live4_rate:.1f}x)"
     )
 
-    if args.skip_vec:
-        return
-    print(f"(c) make_vec_env, {args.n_envs} cache-backend envs, batched random actions")
+    if not args.skip_vec:
+        bench_make_vec_env(dataset, args.n_envs, args.vec_steps, args.seed, args.start_method)
+    bench_vector(dataset, args.vector_envs, args.vec_steps, args.seed, args.vector_detector)
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+
+
+def bench_make_vec_env(dataset: str, n_envs: int, steps: int, seed: int, method: str) -> None:
+    """(c): SB3 ``make_vec_env`` as ``DummyVecEnv`` against ``SubprocVecEnv``."""
+    print(f"(c) make_vec_env, {n_envs} cache-backend envs, batched random actions")
     rates = {}
-    for cls, kwargs in ((DummyVecEnv, None), (SubprocVecEnv, {"start_method": args.start_method})):
+    for cls, kwargs in ((DummyVecEnv, None), (SubprocVecEnv, {"start_method": method})):
         t0 = time.perf_counter()
         vec_env = make_vec_env(
             make_cache_env,
-            n_envs=args.n_envs,
-            seed=args.seed,
+            n_envs=n_envs,
+            seed=seed,
             env_kwargs={"dataset": dataset},
             vec_env_cls=cls,
             vec_env_kwargs=kwargs,
         )
         made = time.perf_counter() - t0
-        rates[cls.__name__] = rate = run_vec(vec_env, args.vec_steps, args.seed)
+        rates[cls.__name__] = rate = run_vec(vec_env, steps, seed)
         vec_env.close()
-        extra = f", start_method={args.start_method}" if kwargs else ""
+        extra = f", start_method={method}" if kwargs else ""
         print(f"  {cls.__name__}{extra}: {rate:,.0f} steps/s (made and warmed in {made:.1f} s)")
     best = max(rates, key=rates.__getitem__)
     other = min(rates, key=rates.__getitem__)
     print(f"  faster: {best} ({rates[best] / rates[other]:.2f}x {other})")
-    bench_vector(dataset, args.vector_envs, args.vec_steps, args.seed, args.vector_detector)
-    print(f"load average at end {os.getloadavg()[0]:.2f}")
 
 
 def rss_anon_gb() -> float | None:

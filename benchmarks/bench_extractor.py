@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from typing import Any
 
@@ -177,10 +178,19 @@ def main() -> None:
         "--widths", default="", help="extra GCN widths w to time as (w, w, w/2), e.g. 64,256"
     )
     args = parser.parse_args()
+    try:
+        given = [int(w) for w in filter(None, args.widths.split(","))]
+        if any(w < 2 for w in given):  # the third layer is w // 2 wide
+            raise ValueError
+    except ValueError:
+        sys.exit(
+            f"error: --widths {args.widths}: not a list of GCN widths; "
+            "valid: comma-separated integers >= 2, e.g. 64,256"
+        )
     th.set_num_threads(args.threads)
     th.manual_seed(0)
 
-    widths = [(int(w), int(w), int(w) // 2) for w in filter(None, args.widths.split(","))]
+    widths = [(w, w, w // 2) for w in given]
     graph, space = make_graph(), contract_space()
     print(f"load average before: {os.getloadavg()[0]:.2f} (other processes skew the timings)")
     print(

@@ -20,6 +20,7 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "2")  # before numpy/torch
 
 import argparse  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -27,6 +28,8 @@ import torch as th  # noqa: E402
 from stable_baselines3 import A2C  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
+from affnav_sb3.dataset.folder import Dataset  # noqa: E402
+from affnav_sb3.dataset.store import DatasetError  # noqa: E402
 from affnav_sb3.envs.vector import make_train_env  # noqa: E402
 from affnav_sb3.extractors.omg import omg_policy_kwargs  # noqa: E402
 from affnav_sb3.features import attach  # noqa: E402
@@ -75,6 +78,10 @@ def main() -> None:
     args = ap.parse_args()
     th.set_num_threads(args.threads)
     dataset = Path(args.dataset).expanduser()
+    try:  # what the envs load first (once per process), so a bad folder fails before the peaks
+        Dataset.load(dataset)
+    except DatasetError as e:
+        sys.exit(f"error: --dataset {args.dataset}: {str(e).splitlines()[0]}")
     print(f"dataset {dataset}; load average at start {os.getloadavg()[0]:.2f}")
     peaks = {
         name: peak_gflops(args.size, dt)

@@ -15,10 +15,11 @@ from __future__ import annotations
 import argparse
 import random
 import statistics
+import sys
 import time
 
 from affnav_sb3.planning import MANIPULATIONS, Planner, TargetFacts, ToolFacts, build_problem
-from affnav_sb3.planning.planner import _domain
+from affnav_sb3.planning.planner import HEURISTICS, SEARCHES, _domain
 
 FOOD = frozenset({"Apple", "Bread", "BreadSliced", "Egg", "Potato", "Tomato", "Lettuce"})
 DISHES = frozenset({"Mug", "Cup", "Plate", "Bowl"})
@@ -133,10 +134,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problems", type=int, default=300)
     parser.add_argument("--places", type=int, default=3000)
-    parser.add_argument("--search", default="astar")
-    parser.add_argument("--heuristic", default="hadd")
+    parser.add_argument("--search", default="astar", choices=list(SEARCHES))
+    parser.add_argument("--heuristic", default="hadd", choices=list(HEURISTICS))
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    if args.problems < 1:
+        sys.exit(f"error: --problems {args.problems}: too small; valid: an integer >= 1")
     rng = random.Random(args.seed)
     planner = Planner(search=args.search, heuristic=args.heuristic)
     _domain()  # parse the domain once up front, as a long-lived worker would

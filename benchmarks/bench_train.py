@@ -30,6 +30,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")  # before numpy/torch
 import argparse  # noqa: E402
 import json  # noqa: E402
 import shlex  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -39,12 +40,38 @@ OLD = ["--vec-env", "dummy", "--n-envs", "12", "--dtype", "fp32"]
 TARGET = 4.0
 
 
+def train_argv(dataset: str, steps: int, threads: int, flags: list[str], out: Path) -> list[str]:
+    """The command line of one training run."""
+    argv = ["--algo", "a2c", "--dataset", dataset, "-n", str(steps), "-f", str(out)]
+    argv += ["--eval-freq", "-1", "--save-freq", "-1", "--num-threads", str(threads)]
+    return argv + ["--no-progress", *flags]
+
+
+def split_flags(flag: str, text: str) -> list[str]:
+    """``text`` split as a shell would, or one ``error:`` line naming ``flag``."""
+    try:
+        return shlex.split(text)
+    except ValueError as e:
+        sys.exit(f"error: {flag} {text!r}: {e}; valid: train flags, quoted as in a shell")
+
+
+def check_flags(flag: str, text: str, argv: list[str]) -> None:
+    """Parse ``argv`` with train's own parser and build its run spec (no training), so a bad
+    flag in ``--new`` or ``--common`` is one ``error:`` line before the first run."""
+    parser = train.build_parser()
+    parser.error = lambda message: sys.exit(
+        f"error: {flag} {text!r}: {message}; valid: the flags of python -m affnav_sb3.train -h"
+    )
+    try:
+        train.spec_from_args(parser.parse_args(argv))
+    except (train.UsageError, ValueError) as e:  # their messages name the valid values
+        sys.exit(f"error: {flag} {text!r}: {'; '.join(str(e).splitlines())}")
+
+
 def run(dataset: str, steps: int, threads: int, flags: list[str], out: Path) -> dict:
     """One training run; returns its ``result.json``."""
     before = set(out.glob("*/*/result.json"))
-    argv = ["--algo", "a2c", "--dataset", dataset, "-n", str(steps), "-f", str(out)]
-    argv += ["--eval-freq", "-1", "--save-freq", "-1", "--num-threads", str(threads)]
-    train.main(argv + ["--no-progress", *flags])
+    train.main(train_argv(dataset, steps, threads, flags, out))
     (new,) = set(out.glob("*/*/result.json")) - before
     return json.loads(new.read_text())
 
@@ -64,9 +91,15 @@ def main() -> None:
         "(untrained frozen networks cost the same per step as trained ones)",
     )
     args = ap.parse_args()
+    counts = [("--steps", args.steps), ("--old-steps", args.old_steps)]
+    for flag, value in counts + [("--rounds", args.rounds), ("--threads", args.threads)]:
+        if value < 1:
+            sys.exit(f"error: {flag} {value}: too small; valid: an integer >= 1")
     dataset = str(Path(args.dataset).expanduser())
-    common = shlex.split(args.common)
-    old_flags, new_flags = OLD + common, shlex.split(args.new) + common
+    common = split_flags("--common", args.common)
+    old_flags, new_flags = OLD + common, split_flags("--new", args.new) + common
+    for flag, text, flags in (("--common", args.common, old_flags), ("--new", args.new, new_flags)):
+        check_flags(flag, text, train_argv(dataset, 2_400, args.threads, flags, Path("runs")))
     print(
         f"dataset {dataset}; load average at start {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)"
     )

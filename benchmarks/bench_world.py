@@ -21,6 +21,7 @@ import argparse
 import os
 import random
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -114,9 +115,26 @@ def main() -> None:
     ap.add_argument("--grid-repeats", type=int, default=3, help="grid builds to time")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    try:
+        sizes = tuple(int(s) for s in args.sizes.split(","))
+        if min(sizes) < 1:
+            raise ValueError
+    except ValueError:
+        sys.exit(
+            f"error: --sizes {args.sizes}: not a list of pixel sizes; "
+            "valid: comma-separated integers >= 1, e.g. 128,64"
+        )
+    n_fp, n_render = len(floorplan_names()), len(RENDER_FLOORPLANS)
+    for flag, value, low, high in (
+        ("--states", args.states, n_render, None),  # at least one per render floorplan
+        ("--build-floorplans", args.build_floorplans, 1, n_fp),
+        ("--grid-repeats", args.grid_repeats, 1, None),
+    ):
+        if value < low or (high is not None and value > high):
+            valid = f"{low}-{high}" if high else f">= {low}"
+            sys.exit(f"error: {flag} {value}: out of range; valid: an integer {valid}")
     rng = random.Random(args.seed)
     print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
-    sizes = tuple(int(s) for s in args.sizes.split(","))
 
     print(f"render: {args.states} random states over {', '.join(RENDER_FLOORPLANS)} (variant 0)")
     for size, rows in bench_render(args.states, sizes, rng).items():
