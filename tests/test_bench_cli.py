@@ -1,16 +1,15 @@
 """``benchmarks/*.py``: bad input is one ``error:`` line, before any timed or expensive work.
 
-Each case runs a benchmark script as a subprocess with one bad flag and checks that it exits
-non-zero with no traceback, and that the last line of stderr starts with the expected message:
-argparse's own error (after its usage lines) for ``choices=`` flags, else the script's one-line
-``sys.exit("error: ...")``, which must then be all of stderr (less pybullet's import banner).
+Each case runs a benchmark script as ``__main__`` (in this process: importing torch once, not
+34 times) with one bad flag and checks that it exits with no other exception, printing nothing,
+with the expected message: argparse's own error (after its usage lines) for ``choices=`` flags,
+else the script's one-line ``sys.exit("error: ...")``.
 Every case must be refused within seconds: none gets as far as a benchmark.
 """
 
 from __future__ import annotations
 
-import os
-import subprocess
+import runpy
 import sys
 from pathlib import Path
 
@@ -71,27 +70,21 @@ DATASET_FLAG = {"env", "train", "flops", "digests"}
 @pytest.mark.parametrize(
     "script, argv, message", CASES, ids=[f"{s}:{' '.join(a) or 'dataset'}" for s, a, _ in CASES]
 )
-def test_bad_input_is_one_line(script, argv, message, tmp_path) -> None:
+def test_bad_input_is_one_line(script, argv, message, tmp_path, monkeypatch, capsys) -> None:
+    # Run as ``python benchmarks/bench_X.py`` would, in this process: any exception other than
+    # the refusal's SystemExit (a traceback for a user) fails the test.
     missing = str(tmp_path / "none")
     argv = [*argv, "--dataset", missing] if script in DATASET_FLAG else argv
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "AFFNAV_HOME": str(tmp_path / "home")}
-    done = subprocess.run(
-        [sys.executable, f"benchmarks/bench_{script}.py", *argv],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    lines = [
-        line
-        for line in done.stderr.splitlines()
-        if line.strip() and not line.startswith("pybullet build time")  # pybullet's import banner
-    ]
-    assert done.returncode != 0, done.stdout + done.stderr
-    assert "Traceback" not in done.stderr, done.stderr
-    assert done.stdout == "", done.stdout  # refused before the first figure or heading
-    assert lines, done.stderr
-    assert lines[-1].startswith(message.replace(NONE, missing)), done.stderr
-    if not message.startswith(f"bench_{script}.py: error:"):  # the script's own message
-        assert len(lines) == 1, done.stderr
+    monkeypatch.setenv("AFFNAV_HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # the scripts set it: restored after the test
+    monkeypatch.setattr(sys, "argv", [f"bench_{script}.py", *argv])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_path(str(ROOT / "benchmarks" / f"bench_{script}.py"), run_name="__main__")
+    out, err = capsys.readouterr()
+    assert out == "", out  # refused before the first figure or heading
+    message = message.replace(NONE, missing)
+    if message.startswith(f"bench_{script}.py: error:"):  # argparse's: usage lines, then it
+        assert e.value.code == 2 and err.splitlines()[-1].startswith(message), err
+    else:  # the script's own sys.exit("error: ..."): one line
+        assert isinstance(e.value.code, str) and e.value.code.startswith(message), e.value.code
+        assert "\n" not in e.value.code and err == "", (e.value.code, err)
