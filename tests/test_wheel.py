@@ -212,3 +212,7 @@ def test_wheel_train_zoo_evaluate_outside_checkout(wheel_venv, outside_env, tiny
         results = json.loads((out / "results.json").read_text())
         assert results["split"] == "val"
         assert len(results["episodes"]) == 2, results["episodes"]
+
+    # (4) the comparison's command starts from the wheel's package (``__main__``).
+    usage = _run([python, "-m", "affnav_sb3.experiments", "--help"], cwd, env).stdout
+    assert "--protocol" in usage and "python -m affnav_sb3.experiments" in usage, usage
