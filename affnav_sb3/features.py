@@ -20,7 +20,8 @@ SHA-256 and the network's ``network_key`` (its weights, output layout and frame 
 carries a SHA-256 sidecar checked once per process, as the frame cache does. So features of
 another classifier or of another dataset version are never read. Extractors that use the same
 network share its table. One writer at a time builds a scene's rows, under a file lock; the
-others wait and then read them.
+others wait and then read them. :meth:`FeatureTable.build_all` leaves a scene that another
+process is building for last, so that two processes that start together split the scenes.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
-from affnav_sb3.atomic import atomic_path
+from affnav_sb3.atomic import atomic_path, build_lock
 from affnav_sb3.dataset.detections import detector_for_scene
 from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
@@ -192,12 +193,33 @@ class FeatureTable:
 
     def build_all(self, splits: tuple[str, ...] = ("train", "val", "test")) -> None:
         """Compute (or check) every scene of ``splits`` now, with a progress bar over scenes,
-        so that training does not pause at each scene's first visit."""
+        so that training does not pause at each scene's first visit. A scene that another
+        process is building is put off while others are free, and read once it is written:
+        two processes that start together split the scenes."""
         todo = [k for k, n in enumerate(self.names) if self.data.scenes[n]["split"] in splits]
         stages = ProgressLog(f"{self.network} feature table", len(todo), log, unit="scene")
-        for k in tqdm(todo, desc="frozen features", unit="scene", disable=not self.progress):
-            self.scene(k)
-            stages.step(self.names[k])
+        pending = list(todo)
+        with tqdm(
+            total=len(todo), desc="frozen features", unit="scene", disable=not self.progress
+        ) as bar:
+            while pending:
+                # The next scene that no other process is building; when all are, wait on one.
+                k = next((k for k in pending if not self._built_elsewhere(k)), pending[0])
+                pending.remove(k)
+                self.scene(k)
+                bar.update(1)
+                stages.step(self.names[k])
+
+    def _built_elsewhere(self, k: int) -> bool:
+        """Whether another process holds the build lock of the ``k``-th scene's rows now."""
+        name = self.names[k]
+        if k in self._scenes or any((f / f"{name}.sha256").is_file() for f in self.folders):
+            return False
+        lock = self.folder / f"{name}.lock"  # build_once's: the sidecar's, .lock for .sha256
+        if not lock.exists():  # a holder keeps its lock file until it releases it
+            return False
+        with build_lock(lock, wait=False) as held:
+            return not held
 
     def _build(self, name: str, path: Path) -> None:
         cache = CacheBackend(self.root, self.size, lambda r: detector_for_scene(r, self.data.tools))

@@ -229,6 +229,31 @@ def test_a_killed_feature_build_is_cleaned_by_the_next(tiny_dataset: Path, tmp_p
     assert list(table.folder.glob("*.lock")) == [], "a finished build leaves its lock file"
 
 
+def test_build_all_builds_the_other_scenes_while_another_process_builds_one(
+    tiny_dataset: Path, tmp_path: Path
+) -> None:
+    from affnav_sb3.features import FeatureTable
+
+    root = _linked_copy(tiny_dataset, tmp_path / "d")
+    table = FeatureTable(root, MeanColour(), "mean", progress=False)  # noqa: F821
+    sidecars = [table.folder / f"{n}.sha256" for n in table.names]
+    holder = _start_holder(table.folder / f"{table.names[0]}.npy")  # building the first scene
+    try:
+        builder = threading.Thread(target=table.build_all)
+        builder.start()
+        deadline = time.time() + 60
+        while not all(p.is_file() for p in sidecars[1:]) and time.time() < deadline:
+            time.sleep(0.2)
+        assert all(p.is_file() for p in sidecars[1:]), "waited on the held scene, not the rest"
+        assert builder.is_alive() and not sidecars[0].exists()  # it waits for the held one last
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    builder.join(timeout=120)
+    assert not builder.is_alive() and sidecars[0].is_file()
+    assert table.scene(0).shape[1] == 3
+
+
 def test_a_killed_frame_render_is_cleaned_by_the_next(
     tiny_dataset: Path, tmp_path: Path, monkeypatch
 ):
