@@ -118,8 +118,11 @@ def run_episodes(
 def write_gifs(frames: dict[int, list], out: Path) -> None:
     """Write each episode's frames as ``out/episode_KKK.gif``.
 
-    :param frames: rendered frames by episode position.
+    :param frames: rendered frames by episode position (none: nothing is written, and
+        imageio, an optional extra, is not imported).
     """
+    if not frames:
+        return
     import imageio.v2 as imageio
 
     for k, shots in frames.items():

@@ -218,8 +218,11 @@ class FeatureTable:
         lock = self.folder / f"{name}.lock"  # build_once's: the sidecar's, .lock for .sha256
         if not lock.exists():  # a holder keeps its lock file until it releases it
             return False
-        with build_lock(lock, wait=False) as held:
-            return not held
+        try:
+            with build_lock(lock, wait=False) as held:
+                return not held
+        except OSError:  # e.g. another user's lock file: build_once says so in one line
+            return False
 
     def _build(self, name: str, path: Path) -> None:
         cache = CacheBackend(self.root, self.size, lambda r: detector_for_scene(r, self.data.tools))

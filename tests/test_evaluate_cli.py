@@ -116,8 +116,8 @@ def test_a_model_is_evaluated_at_the_image_size_it_was_trained_on(
 
 
 def test_video_run_seeds_its_one_env(tiny_dataset, tmp_path, monkeypatch) -> None:
-    # --video steps one env, not the batched envs that seed their first resets: its seed must
-    # reach that env too (its noisy detections), or the run is not repeatable.
+    # A named agent's --video run steps one env, not the batched envs that seed their first
+    # resets: its seed must reach that env too (its noisy detections), or it is not repeatable.
     from affnav_sb3.envs.affordance_nav import AffordanceNavEnv
 
     seeds, real = [], AffordanceNavEnv.reset
@@ -130,6 +130,15 @@ def test_video_run_seeds_its_one_env(tiny_dataset, tmp_path, monkeypatch) -> Non
     flags = ["--seed", "5", "--video", "1", "--detector", "noisy"]
     _records("random", tiny_dataset, tmp_path / "a", *flags)
     assert seeds == [5, None, None, None]  # the first of the 4 episodes' resets
+
+
+@pytest.mark.parametrize("agent", ["random", "MODEL"])
+def test_results_without_a_video_need_no_imageio(agent, model, tiny_dataset, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "imageio", None)  # the optional extra, not installed
+    monkeypatch.setitem(sys.modules, "imageio.v2", None)
+    assert len(_records(model if agent == "MODEL" else agent, tiny_dataset, tmp_path)) == 4
 
 
 def test_a_models_video_leaves_its_sampled_results_as_they_are(model, tiny_dataset, tmp_path):

@@ -343,6 +343,9 @@ def test_zoo_refuses_bad_environment_variables_before_building(env, message, mon
     with pytest.raises(SystemExit) as e:
         zoo.zoo_hyperparams("a2c")
     assert str(e.value.code).startswith("error: " + message), e.value.code
+    with pytest.raises(SystemExit) as e:  # an entry, read by rl_zoo3, checks them again first
+        zoo.ZooHyperparams("a2c")["AffNav/AffordanceNav-128-v0"]
+    assert str(e.value.code).startswith("error: " + message), e.value.code
 
 
 # ---------------------------------------------------------------------- moved dataset

@@ -262,8 +262,3 @@ def main(argv: list[str] | None = None) -> None:
             print(f"wrote {table}, {', '.join(figures)} in {args.out}")
     except (UsageError, ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {str(e).splitlines()[0]}")
-
-
-if __name__ == "__main__":
-    os.environ.setdefault("OMP_NUM_THREADS", "2")
-    main()
