@@ -20,8 +20,8 @@ SHA-256 and the network's ``network_key`` (its weights, output layout and frame 
 carries a SHA-256 sidecar checked once per process, as the frame cache does. So features of
 another classifier or of another dataset version are never read. Extractors that use the same
 network share its table. One writer at a time builds a scene's rows, under a file lock; the
-others wait and then read them. :meth:`FeatureTable.build_all` leaves a scene that another
-process is building for last, so that two processes that start together split the scenes.
+others wait and then read them. :meth:`FeatureTable.build_all` puts off a scene that another
+process is building, so that two processes that start together split the scenes.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from affnav_sb3.dataset.folder import Dataset
 from affnav_sb3.dataset.frames import CacheBackend
 from affnav_sb3.dataset.store import (
     DatasetError,
+    build_lock_path,
     build_once,
     derived_roots,
     sha256_file,
@@ -215,7 +216,7 @@ class FeatureTable:
         name = self.names[k]
         if k in self._scenes or any((f / f"{name}.sha256").is_file() for f in self.folders):
             return False
-        lock = self.folder / f"{name}.lock"  # build_once's: the sidecar's, .lock for .sha256
+        lock = build_lock_path(self.folder / f"{name}.sha256")
         if not lock.exists():  # a holder keeps its lock file until it releases it
             return False
         try:

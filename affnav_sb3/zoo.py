@@ -50,6 +50,15 @@ def zoo_spec(algo: str, environ: Mapping[str, str] = os.environ, env: str = ENV_
     return spec
 
 
+def _config_spec(algo: str, env: str) -> RunSpec:
+    """:func:`zoo_spec` for a config module: a bad variable is one line, not a traceback
+    through rl_zoo3."""
+    try:
+        return zoo_spec(algo, env=env)
+    except UsageError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
 class ZooHyperparams(Mapping):
     """rl_zoo3's ``hyperparams``: an entry per registered env id, built when it is read.
 
@@ -68,10 +77,7 @@ class ZooHyperparams(Mapping):
     def __getitem__(self, env_id: str) -> dict:
         if env_id not in ENV_IDS:
             raise KeyError(env_id)
-        try:
-            spec = zoo_spec(self.algo, env=env_id)
-        except UsageError as e:  # a config module: one line, not a traceback through rl_zoo3
-            raise SystemExit(f"error: {e}") from None
+        spec = _config_spec(self.algo, env_id)
         resolved = resolve(spec)
         policy, policy_kwargs = policy_of(spec, resolved.extractor_kwargs)
         if not isinstance(policy, str):  # rl_zoo3 records the policy by name: SB3's own
@@ -98,8 +104,5 @@ def zoo_hyperparams(algo: str) -> ZooHyperparams:
 
     The environment variables are checked here, when the config module is imported.
     """
-    try:
-        zoo_spec(algo)
-    except UsageError as e:
-        raise SystemExit(f"error: {e}") from None
+    _config_spec(algo, ENV_ID)
     return ZooHyperparams(algo)

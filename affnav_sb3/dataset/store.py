@@ -69,6 +69,11 @@ class DatasetError(ValueError):
     """A dataset is missing, corrupt or from another version; the message says how to fix it."""
 
 
+def build_lock_path(sidecar: Path) -> Path:
+    """The lock file that :func:`build_once` holds while it builds what ``sidecar`` completes."""
+    return sidecar.with_suffix(".lock")
+
+
 def build_once(
     sidecar: Path, outputs: Sequence[Path], build: Callable[[], None], what: str
 ) -> None:
@@ -82,7 +87,7 @@ def build_once(
     """
     try:
         sidecar.parent.mkdir(parents=True, exist_ok=True)
-        with build_lock(sidecar.with_suffix(".lock")):
+        with build_lock(build_lock_path(sidecar)):
             if not sidecar.is_file():
                 n = remove_temporaries(*outputs, sidecar)
                 if n:
